@@ -1,0 +1,150 @@
+"""Encounter input of the batch tool ``aca encounters``: JSON Lines.
+
+One JSON object per line, one pairwise encounter each: own and intruder
+kinematic state, the separation requirement and optional reserve and speed
+limits. :func:`decode_encounter` validates a line and raises
+:class:`EncounterError` (a ``ValueError``) whose message names the field
+(``$.own.position``, ``$.separation_m``, ...), so the batch tool can emit an
+error line per bad input line instead of aborting; :func:`encounter_id`
+recovers the ``id`` of a malformed line for that error line.
+"""
+
+import json
+import re
+from typing import Annotated
+
+import msgspec
+from msgspec import UNSET, Meta, Struct, UnsetType
+
+from schemas.scenario import Sphere, Volume, check_finite
+
+__all__ = [
+    "Encounter",
+    "EncounterError",
+    "KinematicState",
+    "decode_encounter",
+    "encounter_id",
+]
+
+
+class EncounterError(ValueError):
+    """An invalid encounter line; the message names the offending field.
+
+    ``encounter_id`` is the best-effort id of the line ("" if unknown).
+    """
+
+    def __init__(self, message: str, encounter_id: str = "") -> None:
+        super().__init__(message)
+        self.encounter_id = encounter_id
+
+
+class KinematicState(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Position and velocity of one aircraft, ENU, SI."""
+
+    position: Annotated[list[float], Meta(min_length=3, max_length=3, description="ENU, m.")]
+    velocity: Annotated[list[float], Meta(min_length=3, max_length=3, description="ENU, m/s.")]
+
+
+class Encounter(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One own/intruder encounter to assess and resolve.
+
+    ``reserve_m`` overrides the reserve radius (default: the separation).
+    ``speed_limits_mps`` is ``[V_min, V_max]`` with 0 <= V_min <= V_max; when
+    absent the own speed is unconstrained.
+    """
+
+    id: str
+    own: KinematicState
+    intruder: KinematicState
+    separation_m: Annotated[float, Meta(gt=0, description="Separation minimum S, m.")]
+    lookahead_s: Annotated[float, Meta(gt=0, description="Conflict look-ahead, s.")]
+    volume: Volume = Sphere()
+    reserve_m: Annotated[
+        float, Meta(gt=0, description="Reserve radius S', m.")
+    ] | UnsetType = UNSET
+    speed_limits_mps: Annotated[
+        list[Annotated[float, Meta(ge=0)]],
+        Meta(min_length=2, max_length=2, description="[V_min, V_max], m/s."),
+    ] | UnsetType = UNSET
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        limits = self.speed_limits_mps
+        if limits is not UNSET and limits[0] > limits[1]:
+            raise ValueError(
+                f"`$.speed_limits_mps`: V_min ({limits[0]}) must not exceed "
+                f"V_max ({limits[1]})"
+            )
+
+
+_DECODER = msgspec.json.Decoder(Encounter)
+
+
+class _IdOnly(Struct):
+    id: str
+
+
+_ID_DECODER = msgspec.json.Decoder(_IdOnly)
+_TOKEN_RE = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]')
+_ID_VALUE_RE = re.compile(r'\s*:\s*("(?:[^"\\]|\\.)*"|-?[0-9][0-9.eE+-]*)')
+
+
+def decode_encounter(line: bytes | str) -> Encounter:
+    """Decode and validate one JSON Lines record.
+
+    Raises :class:`EncounterError` naming the field for bad JSON, missing or
+    unknown fields, wrong types or lengths, non-finite numbers, a
+    non-positive separation and V_min > V_max.
+    """
+    try:
+        return _DECODER.decode(line)
+    except msgspec.ValidationError as exc:
+        raise EncounterError(f"invalid encounter: {exc}", encounter_id(line)) from None
+    except msgspec.DecodeError as exc:
+        raise EncounterError(f"invalid JSON: {exc}", encounter_id(line)) from None
+
+
+def encounter_id(line: bytes | str) -> str:
+    """Best-effort ``id`` of a possibly malformed line; "" if impossible."""
+    try:
+        return _ID_DECODER.decode(line).id
+    except msgspec.DecodeError:
+        pass
+    try:
+        value = msgspec.json.decode(line)
+    except msgspec.DecodeError:
+        pass  # malformed JSON: fall back to a textual scan
+    else:
+        # Valid JSON: only a top-level "id" counts, never a nested one.
+        ident = value.get("id") if isinstance(value, dict) else None
+        if isinstance(ident, bool) or not isinstance(ident, (str, int, float)):
+            return ""
+        return str(ident)
+    if isinstance(line, (bytes, bytearray, memoryview)):
+        text = bytes(line).decode("utf-8", errors="replace")
+    else:
+        text = line
+    # Scan strings and brackets; only a key "id" of the root object counts.
+    depth = 0
+    root_is_object = text.lstrip().startswith("{")
+    for token in _TOKEN_RE.finditer(text):
+        tok = token.group()
+        if tok in "{[":
+            depth += 1
+        elif tok in "}]":
+            depth -= 1
+        elif depth == 1 and root_is_object and tok == '"id"':
+            value = _ID_VALUE_RE.match(text, token.end())
+            if value is not None:
+                return _id_text(value.group(1))
+    return ""
+
+
+def _id_text(raw: str) -> str:
+    if not raw.startswith('"'):
+        return raw
+    try:
+        value = json.loads(raw)
+    except ValueError:
+        return raw[1:-1]
+    return value if isinstance(value, str) else ""

@@ -1,0 +1,256 @@
+"""Messages that flow between services (floor 1: msgspec + stdlib only).
+
+Conventions shared by every message:
+
+* Frame: ENU, x east, y north, z up, SI units. Positions are absolute in the
+  scenario ENU frame unless a field says otherwise. Heading and azimuth are
+  clockwise from north, wrapped to (-pi, pi].
+* Units are in field names (``_m``, ``_mps``, ``_s``, ``_ns``, ``_rad``,
+  ``_radps``) or in the field's schema description (vectors).
+* Foxglove-safe: every field is a plain JSON type (number, integer, string,
+  boolean, object, flat array). Optional values are ``X | UnsetType`` and are
+  omitted from the encoded message when absent, never encoded as ``null``.
+  Modes and statuses are plain strings (the allowed values are listed in the
+  constants below), so adding one is not a schema change.
+* Evolution is additive: new fields go at the end of a Struct and must have a
+  default (or be ``UNSET``). Decoders do not forbid unknown fields, so an old
+  reader accepts a newer writer's messages.
+"""
+
+from typing import Annotated
+
+from msgspec import UNSET, Meta, Struct, UnsetType
+
+__all__ = [
+    "ANGLE_SENSORS",
+    "COMMAND_MODES",
+    "MESSAGE_TYPES",
+    "SENSORS",
+    "THREAT_CLEAR",
+    "THREAT_CONFLICT",
+    "THREAT_EMERGENCY",
+    "THREAT_PROXIMATE",
+    "TRACK_STATUSES",
+    "Assessment",
+    "AvoidanceCommand",
+    "ConflictAssessment",
+    "Detection",
+    "Detections",
+    "Header",
+    "Track",
+    "Tracks",
+    "VehicleState",
+]
+
+# --- Plain-string vocabularies (documented here, not enforced by the schema) --
+
+SENSORS = ("perfect", "radar", "adsb")
+"""Values of :attr:`Detection.sensor`."""
+
+ANGLE_SENSORS = ("radar",)
+"""Sensors that report polar measurements (range/azimuth/elevation)."""
+
+TRACK_STATUSES = ("tentative", "confirmed", "coasting")
+"""Values of :attr:`Track.status`."""
+
+COMMAND_MODES = ("nominal", "avoid", "emergency", "return")
+"""Values of :attr:`AvoidanceCommand.mode`."""
+
+THREAT_CLEAR = 0
+"""No predicted loss of separation within the look-ahead."""
+THREAT_PROXIMATE = 1
+"""Proximate traffic: within the look-ahead horizon, no conflict predicted."""
+THREAT_CONFLICT = 2
+"""Conflict predicted: the relative velocity lies inside the collision cone."""
+THREAT_EMERGENCY = 3
+"""Inside the reserve (or the conflict is imminent): emergency manoeuvre."""
+
+# --- Field type aliases -------------------------------------------------------
+
+PositionM = Annotated[
+    list[float],
+    Meta(min_length=3, max_length=3, description="Position [x east, y north, z up] in m (ENU)."),
+]
+VelocityMps = Annotated[
+    list[float],
+    Meta(min_length=3, max_length=3, description="Velocity [v east, v north, v up] in m/s (ENU)."),
+]
+Covariance6 = Annotated[
+    list[float],
+    Meta(
+        min_length=36,
+        max_length=36,
+        description=(
+            "Flat row-major 6x6 covariance of [x, y, z, vx, vy, vz] "
+            "(m^2, m^2/s, m^2/s^2)."
+        ),
+    ),
+]
+NonNegInt = Annotated[int, Meta(ge=0)]
+
+
+class Header(Struct, frozen=True, kw_only=True):
+    """Provenance of a message: when (scenario/sensor clock), which, and who.
+
+    The stamp is the simulated or sensor time, never the wall clock, so
+    recordings replay deterministically.
+    """
+
+    stamp_ns: Annotated[int, Meta(description="Scenario/sensor clock time in ns.")]
+    seq: Annotated[int, Meta(ge=0, description="Per-publisher sequence number, from 0.")]
+    source: Annotated[str, Meta(description='Producing service, e.g. "sim", "avoidance".')]
+
+
+class VehicleState(Struct, frozen=True, kw_only=True):
+    """Kinematic state of one vehicle (truth from the simulator, or own state).
+
+    Velocity is the primary quantity; speed, heading, flight-path angle are
+    derived from it and carried so that consumers and plots need no maths:
+    heading = atan2(v_e, v_n), flight path = atan2(v_up, |v_h|).
+    """
+
+    header: Header
+    vehicle: Annotated[str, Meta(description="Vehicle id (a key-expression chunk).")]
+    position: PositionM
+    velocity: VelocityMps
+    speed_mps: float
+    heading_rad: Annotated[float, Meta(description="Clockwise from north, (-pi, pi].")]
+    flight_path_rad: Annotated[float, Meta(description="Climb angle, positive up.")]
+    roll_rad: Annotated[float, Meta(description="Bank angle, positive right wing down.")]
+    equipped: Annotated[
+        bool, Meta(description="True when the vehicle runs detect-and-avoid.")
+    ] = False
+
+
+class Detection(Struct, frozen=True, kw_only=True):
+    """One sensor measurement of one intruder, as seen by the observer.
+
+    Polar sensors (radar) fill ``range_m``/``azimuth_rad``/``elevation_rad``
+    measured from the observer's position (azimuth clockwise from north,
+    elevation above the local horizontal: ENU-referenced, not body-relative).
+    Cartesian sensors (ADS-B, perfect) fill ``position``/``velocity`` in the
+    absolute scenario ENU frame. Only ADS-B and the perfect sensor know the
+    intruder's identity (``target_id``); the tracker must associate radar.
+    """
+
+    sensor: Annotated[str, Meta(description='"perfect" | "radar" | "adsb".')]
+    target_id: Annotated[
+        str, Meta(description="Intruder id; absent for radar.")
+    ] | UnsetType = UNSET
+    range_m: float | UnsetType = UNSET
+    azimuth_rad: Annotated[
+        float, Meta(description="Clockwise from north, from the observer.")
+    ] | UnsetType = UNSET
+    elevation_rad: Annotated[
+        float, Meta(description="Above the observer's local horizontal.")
+    ] | UnsetType = UNSET
+    position: PositionM | UnsetType = UNSET
+    velocity: VelocityMps | UnsetType = UNSET
+    range_std_m: float | UnsetType = UNSET
+    angle_std_rad: float | UnsetType = UNSET
+    position_std_m: float | UnsetType = UNSET
+    velocity_std_mps: float | UnsetType = UNSET
+
+
+class Detections(Struct, frozen=True, kw_only=True):
+    """All detections of one observer's sensors in one sensor frame."""
+
+    header: Header
+    vehicle: Annotated[str, Meta(description="The observer's vehicle id.")]
+    detections: list[Detection]
+
+
+class Track(Struct, frozen=True, kw_only=True):
+    """One estimated intruder track (absolute ENU) with its uncertainty.
+
+    ``hits``/``misses`` are the association counters behind ``status``
+    ("tentative" until confirmed, "coasting" while predicted without updates).
+    """
+
+    track_id: str
+    status: Annotated[str, Meta(description='"tentative" | "confirmed" | "coasting".')]
+    position: PositionM
+    velocity: VelocityMps
+    covariance: Covariance6
+    hits: NonNegInt = 0
+    misses: NonNegInt = 0
+
+
+class Tracks(Struct, frozen=True, kw_only=True):
+    """All tracks held by one observer's tracker at one time."""
+
+    header: Header
+    vehicle: Annotated[str, Meta(description="The observer's vehicle id.")]
+    tracks: list[Track]
+
+
+class Assessment(Struct, frozen=True, kw_only=True):
+    """Conflict prediction for one intruder track against the own vehicle.
+
+    ``t_cpa_s``/``d_cpa_m`` are the time to and distance at the closest point
+    of approach of the straight-line extrapolation. ``t_in_s``/``t_out_s``
+    bound the predicted loss of separation and are absent when there is no
+    conflict. ``threat_level``: 0 clear, 1 proximate traffic (within the
+    look-ahead, no conflict), 2 conflict predicted, 3 inside the reserve or
+    emergency. ``reserve_m`` is the inflated radius S' the prediction used.
+    """
+
+    track_id: str
+    conflict: bool
+    t_cpa_s: float
+    d_cpa_m: float
+    t_in_s: float | UnsetType = UNSET
+    t_out_s: float | UnsetType = UNSET
+    threat_level: Annotated[
+        int,
+        Meta(
+            ge=0,
+            le=3,
+            description=(
+                "0 clear, 1 proximate traffic, 2 conflict predicted, "
+                "3 inside reserve/emergency."
+            ),
+        ),
+    ]
+    reserve_m: Annotated[float, Meta(description="Reserve radius S' used, m.")]
+
+
+class ConflictAssessment(Struct, frozen=True, kw_only=True):
+    """The own vehicle's conflict assessment against every current track."""
+
+    header: Header
+    vehicle: Annotated[str, Meta(description="The own (assessing) vehicle id.")]
+    assessments: list[Assessment]
+
+
+class AvoidanceCommand(Struct, frozen=True, kw_only=True):
+    """What the avoidance service asks the own vehicle's autopilot to fly.
+
+    ``velocity`` is the commanded (possibly deviated) velocity; the roll,
+    pitch-rate and speed commands are its bank/pitch guidance realisation.
+    ``deviation_mps`` is |v_cmd - v_desired|, the cost the minimum-deviation
+    law minimises. ``waypoint`` serves autopilots that only fly waypoints.
+    """
+
+    header: Header
+    vehicle: str
+    mode: Annotated[str, Meta(description='"nominal" | "avoid" | "emergency" | "return".')]
+    velocity: VelocityMps
+    roll_cmd_rad: float
+    pitch_rate_cmd_radps: float
+    speed_cmd_mps: float
+    deviation_mps: float = 0.0
+    waypoint: PositionM | UnsetType = UNSET
+    threat_track_id: Annotated[
+        str, Meta(description="Track that drove the manoeuvre.")
+    ] | UnsetType = UNSET
+
+
+MESSAGE_TYPES: tuple[type[Struct], ...] = (
+    VehicleState,
+    Detections,
+    Tracks,
+    ConflictAssessment,
+    AvoidanceCommand,
+)
+"""Every message type that flows between services (one topic each)."""

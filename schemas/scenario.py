@@ -1,0 +1,254 @@
+"""Scenario input: the TOML file a simulation run is configured from.
+
+Decoded by :func:`load_scenario` with ``msgspec.toml.decode`` into frozen
+Structs that forbid unknown fields, so a typo is an error naming the field.
+Units are SI except user-facing angles, which are degrees (``_deg``,
+``_dps``); services convert once when they read the config.
+
+The separation volumes :class:`Sphere` and :class:`Cylinder` are defined here
+and shared with :mod:`schemas.encounter`.
+"""
+
+import math
+import os
+import pathlib
+from typing import Annotated, Any
+
+import msgspec
+from msgspec import Meta, Struct
+
+from schemas.topics import validate_chunk
+
+__all__ = [
+    "Cylinder",
+    "GuidanceConfig",
+    "ReserveDesign",
+    "Scenario",
+    "ScenarioError",
+    "Separation",
+    "Sphere",
+    "VehicleLimits",
+    "VehicleSpec",
+    "Volume",
+    "check_finite",
+    "load_scenario",
+]
+
+Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be read or is invalid; the message names the field."""
+
+
+def check_finite(value: Any, path: str = "$") -> None:
+    """Raise ``ValueError`` naming the JSON path of the first non-finite float.
+
+    Walks Structs (by field), lists and floats; TOML accepts ``inf``/``nan``
+    and JSON decoders may produce them, so every root config calls this.
+    """
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"`{path}` must be finite, got {value!r}")
+    elif isinstance(value, Struct):
+        for name in value.__struct_fields__:
+            check_finite(getattr(value, name), f"{path}.{name}")
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            check_finite(item, f"{path}[{i}]")
+
+
+class Sphere(Struct, frozen=True, forbid_unknown_fields=True, tag="sphere", tag_field="kind"):
+    """Spherical protected volume: radius = the separation minimum."""
+
+
+class Cylinder(
+    Struct, frozen=True, forbid_unknown_fields=True, tag="cylinder", tag_field="kind"
+):
+    """Vertical cylinder: horizontal radius = the separation minimum.
+
+    Separation is lost only when both the horizontal distance is below the
+    minimum and the vertical distance is below ``half_height_m``.
+    """
+
+    half_height_m: Annotated[float, Meta(gt=0, description="Half height, m.")]
+
+
+Volume = Sphere | Cylinder
+"""The protected-volume union, tagged by ``kind`` ("sphere" | "cylinder")."""
+
+
+class Separation(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Required separation S and the look-ahead over which conflicts count."""
+
+    minimum_m: Annotated[float, Meta(gt=0, description="Separation minimum S, m.")]
+    lookahead_s: Annotated[float, Meta(gt=0, description="Conflict look-ahead, s.")]
+    volume: Volume = Sphere()
+
+
+class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One vehicle's initial state and route.
+
+    Unequipped vehicles fly straight at their initial velocity. An equipped
+    vehicle flies ``route`` (waypoints in order); an empty route means hold
+    the initial velocity.
+    """
+
+    id: Annotated[str, Meta(min_length=1, description="Vehicle id (key chunk).")]
+    equipped: bool = False
+    position: Annotated[list[float], Meta(min_length=3, max_length=3, description="ENU, m.")]
+    velocity: Annotated[list[float], Meta(min_length=3, max_length=3, description="ENU, m/s.")]
+    route: Annotated[
+        list[Vec3], Meta(description="Waypoints [x, y, z] in m, flown in order.")
+    ] = []
+
+
+class VehicleLimits(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Performance limits of the equipped vehicles and their response lags."""
+
+    speed_min_mps: Annotated[float, Meta(ge=0, description="Minimum airspeed, m/s.")] = 20.0
+    speed_max_mps: Annotated[float, Meta(gt=0, description="Maximum airspeed, m/s.")] = 60.0
+    roll_max_deg: Annotated[float, Meta(gt=0, lt=90, description="Bank limit, deg.")] = 30.0
+    pitch_rate_max_dps: Annotated[
+        float, Meta(gt=0, description="Pitch-rate limit, deg/s.")
+    ] = 6.0
+    flight_path_max_deg: Annotated[
+        float, Meta(gt=0, lt=90, description="Climb/descent angle limit, deg.")
+    ] = 20.0
+    tau_s: Annotated[
+        float, Meta(gt=0, description="Manoeuvre delay constant of the guidance law, s.")
+    ] = 1.0
+    roll_tau_s: Annotated[
+        float, Meta(gt=0, description="Roll response lag of the point-mass model, s.")
+    ] = 0.5
+    speed_tau_s: Annotated[float, Meta(gt=0, description="Speed response lag, s.")] = 3.0
+
+    def __post_init__(self) -> None:
+        if self.speed_min_mps > self.speed_max_mps:
+            raise ValueError(
+                f"`speed_min_mps` ({self.speed_min_mps}) must not exceed "
+                f"`speed_max_mps` ({self.speed_max_mps})"
+            )
+
+
+class ReserveDesign(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Parameters of the reserve radius S' = S + 1/2 a_max t_r^2 + k sigma + extra.
+
+    The formula lives in the kernels; this is data only.
+    """
+
+    intruder_accel_mps2: Annotated[
+        float, Meta(ge=0, description="Intruder manoeuvre acceleration a_max, m/s^2.")
+    ] = 2.0
+    response_s: Annotated[float, Meta(ge=0, description="Response time t_r, s.")] = 5.0
+    k_sigma: Annotated[
+        float, Meta(ge=0, description="Multiplier k of the track position sigma.")
+    ] = 3.0
+    extra_m: Annotated[float, Meta(ge=0, description="Fixed extra margin, m.")] = 0.0
+
+
+class GuidanceConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Guidance and mode-switching (hysteresis) parameters."""
+
+    heading_deadband_deg: Annotated[
+        float, Meta(ge=0, description="Heading error below which no roll is commanded, deg.")
+    ] = 0.5
+    path_deadband_deg: Annotated[
+        float,
+        Meta(ge=0, description="Flight-path error below which no pitch rate is commanded, deg."),
+    ] = 0.25
+    route_lookahead_m: Annotated[
+        float, Meta(gt=0, description="Carrot distance for return to route, m.")
+    ] = 500.0
+    waypoint_acceptance_m: Annotated[
+        float, Meta(gt=0, description="Distance at which a waypoint counts as reached, m.")
+    ] = 50.0
+    exit_margin: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "Hysteresis: leave avoidance only when the desired velocity clears "
+                "a reserve inflated by this fraction."
+            ),
+        ),
+    ] = 0.1
+    hold_s: Annotated[
+        float,
+        Meta(ge=0, description="Hysteresis: the desired velocity must stay clear this long, s."),
+    ] = 2.0
+    rejoin_cross_track_m: Annotated[
+        float,
+        Meta(gt=0, description="return -> nominal when the cross-track error is below this, m."),
+    ] = 10.0
+
+
+class Scenario(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A complete simulation run: timing, separation, vehicles and tuning."""
+
+    name: Annotated[str, Meta(min_length=1)]
+    duration_s: Annotated[float, Meta(gt=0, description="Simulated duration, s.")]
+    dt_s: Annotated[float, Meta(gt=0, description="Simulation step, s.")]
+    seed: Annotated[int, Meta(ge=0, description="Seed of all sensor noise.")] = 0
+    separation: Separation
+    vehicles: Annotated[list[VehicleSpec], Meta(min_length=1)]
+    limits: VehicleLimits = VehicleLimits()
+    reserve: ReserveDesign = ReserveDesign()
+    guidance: GuidanceConfig = GuidanceConfig()
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        if self.dt_s > self.duration_s:
+            raise ValueError(
+                f"`dt_s` ({self.dt_s}) must not exceed `duration_s` ({self.duration_s})"
+            )
+        seen: dict[str, int] = {}
+        for i, vehicle in enumerate(self.vehicles):
+            try:
+                validate_chunk(vehicle.id, what="vehicle id")
+            except ValueError as exc:
+                raise ValueError(f"`$.vehicles[{i}].id`: {exc}") from None
+            if vehicle.id in seen:
+                raise ValueError(
+                    f"`$.vehicles[{i}].id`: duplicate vehicle id {vehicle.id!r} "
+                    f"(first at `$.vehicles[{seen[vehicle.id]}]`)"
+                )
+            seen[vehicle.id] = i
+
+
+def load_scenario(path_or_text: "str | bytes | os.PathLike[str]") -> Scenario:
+    """Decode and validate a scenario from a TOML file path or TOML text.
+
+    A ``pathlib.Path``/``os.PathLike`` is always a file; ``bytes`` are always
+    TOML text; a ``str`` is TOML text if it contains a newline or ``=``,
+    otherwise a file path. Raises :class:`ScenarioError` (a ``ValueError``)
+    whose message names the source and the offending field.
+    """
+    if isinstance(path_or_text, os.PathLike):
+        source = os.fspath(path_or_text)
+        data: str | bytes = _read(source)
+    elif isinstance(path_or_text, bytes):
+        source, data = "<scenario>", path_or_text
+    elif isinstance(path_or_text, str):
+        if "\n" in path_or_text or "=" in path_or_text:
+            source, data = "<scenario>", path_or_text
+        else:
+            source = path_or_text
+            data = _read(source)
+    else:
+        raise TypeError(
+            f"load_scenario expects a path, str or bytes, got {type(path_or_text).__name__}"
+        )
+    try:
+        return msgspec.toml.decode(data, type=Scenario)
+    except msgspec.ValidationError as exc:
+        raise ScenarioError(f"{source}: invalid scenario: {exc}") from None
+    except msgspec.DecodeError as exc:
+        raise ScenarioError(f"{source}: invalid TOML: {exc}") from None
+
+
+def _read(path: str) -> bytes:
+    try:
+        return pathlib.Path(path).read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror or exc}") from None

@@ -1,0 +1,59 @@
+"""Input normalisation shared by the kernel wrappers.
+
+The numba loops want C-contiguous float64 ``(N, 3)`` vectors and ``(N,)``
+per-row parameters; users pass lists, single rows or Python floats. These
+helpers do that conversion once, at the wrapper, without copying arrays that
+are already in the right layout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+def vectors(a, name: str) -> np.ndarray:
+    """``a`` as a C-contiguous float64 ``(N, 3)`` array; a single row becomes N = 1."""
+    arr = np.ascontiguousarray(a, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr.reshape(1, -1)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (N, 3), got {np.shape(a)}")
+    return arr
+
+
+def params(n: int, **named) -> np.ndarray:
+    """Per-row parameters packed as the columns of one float64 array, ``(1, K)`` or ``(n, K)``.
+
+    All scalars (the usual case) cost one tiny array, not ``n`` rows: kernels
+    read row ``k`` as ``prm[k * stride(prm)]``. One array instead of K keeps
+    the single-pair call cheap (numba's dispatch cost grows with arguments).
+    """
+    values = tuple(named.values())
+    if all(isinstance(v, float) for v in values):
+        return np.array((values,))
+    arrays = [np.asarray(v, dtype=np.float64) for v in values]
+    for (name, _), arr in zip(named.items(), arrays):
+        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] not in (1, n)):
+            raise ValueError(f"{name}: expected a scalar or shape ({n},), got {arr.shape}")
+    if all(arr.size == 1 for arr in arrays):
+        return np.array([[float(arr.reshape(())) for arr in arrays]])
+    out = np.empty((n, len(arrays)))
+    for j, arr in enumerate(arrays):
+        out[:, j] = arr.reshape(-1)
+    return out
+
+
+@njit(cache=True, inline="always")
+def stride(a):
+    """0 for parameters shared by every row (one row), 1 for per-row parameters."""
+    return 1 if a.shape[0] > 1 else 0
+
+
+def same_rows(*named: tuple[np.ndarray, str]) -> int:
+    """The common row count of several ``(N, 3)`` arrays, or a ValueError naming the odd one."""
+    n = named[0][0].shape[0]
+    for arr, name in named[1:]:
+        if arr.shape[0] != n:
+            raise ValueError(f"{name}: expected {n} rows, got {arr.shape[0]}")
+    return n

@@ -59,11 +59,11 @@ COMMAND_MODES = ("nominal", "avoid", "emergency", "return")
 THREAT_CLEAR = 0
 """No predicted loss of separation within the look-ahead."""
 THREAT_PROXIMATE = 1
-"""Proximate traffic: within the look-ahead horizon, no conflict predicted."""
+"""Proximate traffic: the reserve sphere is entered within the look-ahead, the separation minimum is not."""
 THREAT_CONFLICT = 2
-"""Conflict predicted: the relative velocity lies inside the collision cone."""
+"""Conflict predicted: separation below the minimum within the look-ahead."""
 THREAT_EMERGENCY = 3
-"""Inside the reserve (or the conflict is imminent): emergency manoeuvre."""
+"""Already inside the reserve sphere: no tangent exists, emergency escape."""
 
 # --- Field type aliases -------------------------------------------------------
 

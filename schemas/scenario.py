@@ -181,6 +181,17 @@ class GuidanceConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
         float,
         Meta(gt=0, description="return -> nominal when the cross-track error is below this, m."),
     ] = 10.0
+    side_hold_deg: Annotated[
+        float,
+        Meta(
+            ge=0,
+            lt=90,
+            description=(
+                "Near head-on (desired relative velocity within this angle of the line of "
+                "sight) keep the side of passage already flown; the first time, pass right, deg."
+            ),
+        ),
+    ] = 5.0
 
 
 class Scenario(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -30,7 +30,10 @@ def params(n: int, **named) -> np.ndarray:
     the single-pair call cheap (numba's dispatch cost grows with arguments).
     """
     values = tuple(named.values())
-    if all(isinstance(v, float) for v in values):
+    for v in values:  # a loop, not all(<generator>): ~0.3 us less per call
+        if not isinstance(v, float):
+            break
+    else:
         return np.array((values,))
     arrays = [np.asarray(v, dtype=np.float64) for v in values]
     for (name, _), arr in zip(named.items(), arrays):
@@ -57,3 +60,50 @@ def same_rows(*named: tuple[np.ndarray, str]) -> int:
         if arr.shape[0] != n:
             raise ValueError(f"{name}: expected {n} rows, got {arr.shape[0]}")
     return n
+
+
+def row_values(a, n: int, name: str) -> np.ndarray:
+    """Per-row state (speed, heading, ...) as a C-contiguous float64 ``(n,)`` array.
+
+    A contiguous float64 ``(n,)`` array is used as is (no copy); a scalar or
+    a one-element array is repeated to ``n`` rows.
+    """
+    arr = np.ascontiguousarray(a, dtype=np.float64)  # a scalar becomes shape (1,)
+    if arr.ndim == 1:
+        if arr.shape[0] == n:
+            return arr
+        if arr.shape[0] == 1:
+            return np.full(n, arr[0])
+    raise ValueError(f"{name}: expected a scalar or shape ({n},), got {np.shape(a)}")
+
+
+def limits(**columns: tuple[float, float, str]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """Closed bounds ``lo <= x <= hi`` of the columns of a :func:`params` block.
+
+    ``columns`` maps each column name, in the block's column order, to
+    ``(lo, hi, message)``. An open bound is its neighbouring float
+    (``math.nextafter``): ``x > 0`` is ``x >= 5e-324``. Build once per module;
+    :func:`check_limits` is then one small compiled call per wrapper call.
+    """
+    lo = np.array([c[0] for c in columns.values()], dtype=np.float64)
+    hi = np.array([c[1] for c in columns.values()], dtype=np.float64)
+    return lo, hi, tuple(c[2] for c in columns.values())
+
+
+@njit(cache=True)
+def first_outside(prm, lo, hi):
+    """Index of the first column of ``prm`` with a value outside ``[lo, hi]`` (NaN is outside), or -1."""
+    for k in range(prm.shape[0]):
+        for j in range(prm.shape[1]):
+            x = prm[k, j]
+            if not (lo[j] <= x <= hi[j]):
+                return j
+    return -1
+
+
+def check_limits(prm: np.ndarray, spec) -> None:
+    """ValueError (the column's message) unless every value of ``prm`` is within ``spec`` (:func:`limits`)."""
+    lo, hi, messages = spec
+    j = first_outside(prm, lo, hi)
+    if j >= 0:
+        raise ValueError(messages[j])

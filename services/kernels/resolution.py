@@ -14,11 +14,13 @@ Choices this module makes (MATH.md asks for them to be documented):
   The tangent itself is that of the unbounded-horizon cone, so the result is
   conflict-free for every horizon.
 - Special case (``beta < special_tol_rad``: ``u_d`` points at the centre):
-  the plane is taken through the horizontal right-hand side of the line of
-  sight, ``e_p = normalise(e_r x z)`` (both aircraft turn right, rules of
-  the air); when the line of sight is vertical, the right-hand side of the
-  desired horizontal velocity, and east when that is zero too. The
-  tolerance keeps sensor noise from flipping the side tick to tick.
+  the plane is taken through ``side_hint`` when one is given (its part
+  normal to the line of sight: a service passes the side it flew last tick,
+  so neither noise nor its own route guidance flips the side of passage),
+  else through the horizontal right-hand side of the line of sight,
+  ``e_p = normalise(e_r x z)`` (both aircraft turn right, rules of the
+  air); when the line of sight is vertical, the right-hand side of the
+  desired horizontal velocity, and east when that is zero too.
 - Speed limits (exact): along the tangent ray ``v(s) = v_i + s t, s >= 0``,
   the ``s`` nearest ``s* = u_d . t`` with ``V_min <= |v(s)| <= V_max`` (two
   quadratics in ``s``). If the ray has no admissible speed, the other
@@ -38,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._arrays import params, stride
+from ._arrays import params, stride, vectors
 from .geometry import INF, Detection, detect_into, pair_arrays, quadratic_interval
 
 MODE_NONE = 0
@@ -106,7 +108,7 @@ def _ray_speed_window(vix, viy, viz, tx, ty, tz, s_star, v_min, v_max):
 
 @njit(cache=True, inline="always")
 def resolve_row(pox, poy, poz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz,
-                reserve, horizon, v_min, v_max, special_tol):
+                reserve, horizon, v_min, v_max, special_tol, hx, hy, hz):
     """One pair: ``(mode, vx, vy, vz)`` of the minimum-deviation velocity."""
     rx, ry, rz = pix - pox, piy - poy, piz - poz
     ux, uy, uz = vdx - vix, vdy - viy, vdz - viz
@@ -124,7 +126,13 @@ def resolve_row(pox, poy, poz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz,
         px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
         w = np.sqrt(px * px + py * py + pz * pz)
         if w <= np.tan(special_tol) * a or w == 0.0:
-            px, py, pz = _right_of(ex, ey, ez, vdx, vdy)
+            h = hx * ex + hy * ey + hz * ez
+            px, py, pz = hx - h * ex, hy - h * ey, hz - h * ez
+            w = np.sqrt(px * px + py * py + pz * pz)
+            if w > 1e-9 * np.sqrt(hx * hx + hy * hy + hz * hz):
+                px, py, pz = px / w, py / w, pz / w
+            else:
+                px, py, pz = _right_of(ex, ey, ez, vdx, vdy)
         else:
             px, py, pz = px / w, py / w, pz / w
         for side in (1.0, -1.0):
@@ -144,12 +152,12 @@ def resolve_row(pox, poy, poz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz,
 
 
 @njit(cache=True, inline="always")
-def resolve_into(out, k, col, p_o, v_d, p_i, v_i, reserve, horizon, v_min, v_max, special_tol):
+def resolve_into(out, k, col, p_o, v_d, p_i, v_i, reserve, horizon, v_min, v_max, special_tol, side, ks):
     """Row ``k`` of the resolution, written to ``out[k, col:col + 5]`` (RESOLUTION_COLUMNS)."""
     m, x, y, z = resolve_row(
         p_o[k, 0], p_o[k, 1], p_o[k, 2], v_d[k, 0], v_d[k, 1], v_d[k, 2],
         p_i[k, 0], p_i[k, 1], p_i[k, 2], v_i[k, 0], v_i[k, 1], v_i[k, 2],
-        reserve, horizon, v_min, v_max, special_tol,
+        reserve, horizon, v_min, v_max, special_tol, side[ks, 0], side[ks, 1], side[ks, 2],
     )
     ex, ey, ez = x - v_d[k, 0], y - v_d[k, 1], z - v_d[k, 2]
     out[k, col], out[k, col + 1], out[k, col + 2], out[k, col + 3] = m, x, y, z
@@ -166,22 +174,22 @@ def _speeds(prm, j, col, v_d, k, constant_speed):
 
 
 @njit(cache=True)
-def _resolve_loop(p_o, v_d, p_i, v_i, prm, special_tol, constant_speed, out):
-    ps = stride(prm)
+def _resolve_loop(p_o, v_d, p_i, v_i, prm, special_tol, constant_speed, side, out):
+    ps, ss = stride(prm), stride(side)
     for k in range(p_o.shape[0]):
         j = k * ps
         v_min, v_max = _speeds(prm, j, 2, v_d, k, constant_speed)
-        resolve_into(out, k, 0, p_o, v_d, p_i, v_i, prm[j, 0], prm[j, 1], v_min, v_max, special_tol)
+        resolve_into(out, k, 0, p_o, v_d, p_i, v_i, prm[j, 0], prm[j, 1], v_min, v_max, special_tol, side, k * ss)
 
 
 @njit(cache=True)
-def _detect_resolve_loop(p_o, v_d, p_i, v_i, prm, special_tol, constant_speed, out):
-    ps = stride(prm)
+def _detect_resolve_loop(p_o, v_d, p_i, v_i, prm, special_tol, constant_speed, side, out):
+    ps, ss = stride(prm), stride(side)
     for k in range(p_o.shape[0]):
         j = k * ps
         detect_into(out, k, p_o, v_d, p_i, v_i, prm[j, 0], prm[j, 1], prm[j, 2])
         v_min, v_max = _speeds(prm, j, 4, v_d, k, constant_speed)
-        resolve_into(out, k, 5, p_o, v_d, p_i, v_i, prm[j, 3], prm[j, 1], v_min, v_max, special_tol)
+        resolve_into(out, k, 5, p_o, v_d, p_i, v_i, prm[j, 3], prm[j, 1], v_min, v_max, special_tol, side, k * ss)
 
 
 RESOLUTION_COLUMNS = ("mode", "vx_mps", "vy_mps", "vz_mps", "deviation_mps")
@@ -212,20 +220,37 @@ class Resolution:
         return self.block[:, 4]
 
 
+NO_SIDE_HINT = np.zeros((1, 3))
+
+
+def _side(side_hint, n):
+    """The side-hint rows (1 shared or n), zeros meaning no hint."""
+    if side_hint is None:
+        return NO_SIDE_HINT
+    side = vectors(side_hint, "side_hint")
+    if side.shape[0] not in (1, n):
+        raise ValueError(f"side_hint: expected 1 or {n} rows, got {side.shape[0]}")
+    return side
+
+
 def resolve(p_own, v_desired, p_intruder, v_intruder, reserve_m, lookahead_s=np.inf,
             v_min_mps=0.0, v_max_mps=np.inf, *, constant_speed=False,
-            special_tol_rad=DEFAULT_SPECIAL_TOL_RAD) -> Resolution:
-    """Minimum-deviation velocity for N pairs against the reserve sphere (eq. 25)."""
+            special_tol_rad=DEFAULT_SPECIAL_TOL_RAD, side_hint=None) -> Resolution:
+    """Minimum-deviation velocity for N pairs against the reserve sphere (eq. 25).
+
+    ``side_hint`` (1 or N rows, optional): in the special case the plane of
+    the manoeuvre goes through it instead of the right-hand rule.
+    """
     p_o, v_d, p_i, v_i, n = pair_arrays(p_own, v_desired, p_intruder, v_intruder, "v_desired")
     prm = params(n, reserve_m=reserve_m, lookahead_s=lookahead_s, v_min_mps=v_min_mps, v_max_mps=v_max_mps)
     out = np.empty((n, 5))
-    _resolve_loop(p_o, v_d, p_i, v_i, prm, float(special_tol_rad), bool(constant_speed), out)
+    _resolve_loop(p_o, v_d, p_i, v_i, prm, float(special_tol_rad), bool(constant_speed), _side(side_hint, n), out)
     return Resolution(out)
 
 
 def detect_and_resolve(p_own, v_desired, p_intruder, v_intruder, separation_m, lookahead_s,
                        reserve_m, half_height_m=np.inf, v_min_mps=0.0, v_max_mps=np.inf, *,
-                       constant_speed=False, special_tol_rad=DEFAULT_SPECIAL_TOL_RAD):
+                       constant_speed=False, special_tol_rad=DEFAULT_SPECIAL_TOL_RAD, side_hint=None):
     """Prediction on the desired velocity and its resolution, fused in one pass over the rows.
 
     Returns ``(Detection, Resolution)``, the same results as :func:`detect`
@@ -235,7 +260,8 @@ def detect_and_resolve(p_own, v_desired, p_intruder, v_intruder, separation_m, l
     prm = params(n, separation_m=separation_m, lookahead_s=lookahead_s, half_height_m=half_height_m,
                  reserve_m=reserve_m, v_min_mps=v_min_mps, v_max_mps=v_max_mps)
     out = np.empty((n, 10))
-    _detect_resolve_loop(p_o, v_d, p_i, v_i, prm, float(special_tol_rad), bool(constant_speed), out)
+    _detect_resolve_loop(p_o, v_d, p_i, v_i, prm, float(special_tol_rad), bool(constant_speed),
+                         _side(side_hint, n), out)
     return Detection(out[:, :5]), Resolution(out[:, 5:])
 
 

@@ -1,0 +1,289 @@
+"""The batch encounter tool ``aca encounters FILE``: JSON Lines in, JSON Lines out.
+
+Each non-blank input line is one encounter (:class:`schemas.encounter.Encounter`);
+each produces exactly one output line, in input order, with the same ``id``:
+
+- a valid line: :class:`EncounterResult`, the conflict prediction on the own
+  velocity (``conflict``, ``t_cpa_s``, ``d_cpa_m``, ``t_in_s``/``t_out_s``,
+  null without conflict) and the minimum-deviation resolution against the
+  reserve sphere of radius ``reserve_m`` (own velocity taken as the desired
+  one; mode ``none`` returns it unchanged);
+- a malformed line: :class:`EncounterErrorLine`, ``{"id": ..., "error": ...}``
+  with the best-effort id ("" if none) and a message naming the field; the
+  tool goes on and :func:`run` returns 1 at the end (0 if every line was valid).
+
+Empty and whitespace-only lines are skipped without output: JSON Lines
+writers commonly end the file with a newline, and a trailing blank line is
+not an encounter. "One output line per input line" counts non-blank lines.
+
+Defaults: ``reserve_m`` absent is the reserve design
+``reserve_radius(S)`` with the :class:`schemas.scenario.ReserveDesign`
+defaults and sigma 0; ``speed_limits_mps`` absent is ``[0, inf]``. For a
+cylinder, ``separation_m`` is its horizontal radius; the resolution always
+uses the reserve sphere.
+
+Streaming: lines are read in chunks of ``chunk_lines``; each chunk is
+decoded, its valid rows stacked into ``(n, 3)`` arrays and per-row parameter
+arrays, resolved by ONE vectorised ``detect_and_resolve`` call and written
+before the next chunk is read, so memory is bounded by the chunk, not the file.
+
+Decoding fast path: :func:`schemas.encounter.decode_encounter` is the
+definition of a valid line, but its ``__post_init__`` (a Python walk of every
+float for finiteness) costs ~6 us a line, more than the whole budget of the
+tool. Lines are therefore first decoded with :data:`_FAST_DECODER`, a Struct
+built from ``Encounter``'s own field list (same types, constraints and
+defaults, so it cannot drift) but without ``__post_init__``; its two checks
+are redone here: V_min <= V_max per row, and finiteness on the stacked
+arrays (msgspec's JSON decoder already rejects out-of-range numbers, so this
+is a guard only). Any line the fast path rejects is decoded again with
+``decode_encounter``, so every error message is the canonical one and a line
+is accepted exactly when ``decode_encounter`` accepts it.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import BinaryIO, Iterable
+
+import msgspec
+import numpy as np
+from msgspec import UNSET, Struct
+
+from schemas.encounter import Encounter, EncounterError, decode_encounter
+from schemas.scenario import Cylinder, ReserveDesign
+from services.kernels.resolution import MODE_NAMES, detect_and_resolve, reserve_radius
+
+__all__ = [
+    "DEFAULT_CHUNK_LINES",
+    "EncounterErrorLine",
+    "EncounterResolution",
+    "EncounterResult",
+    "process_lines",
+    "run",
+]
+
+DEFAULT_CHUNK_LINES = 1024
+
+
+class EncounterResolution(Struct, kw_only=True, gc=False):
+    """The avoidance of one encounter: ``mode`` none | tangent | emergency."""
+
+    mode: str
+    velocity: list[float]
+    deviation_mps: float
+
+
+class EncounterResult(Struct, kw_only=True, gc=False):
+    """Output line of a valid encounter; ``t_in_s``/``t_out_s`` null without conflict."""
+
+    id: str
+    conflict: bool
+    t_cpa_s: float
+    d_cpa_m: float
+    t_in_s: float | None
+    t_out_s: float | None
+    resolution: EncounterResolution
+
+
+class EncounterErrorLine(Struct, kw_only=True, gc=False):
+    """Output line of a malformed input line: best-effort id and a message naming the field."""
+
+    id: str
+    error: str
+
+
+_ENCODER = msgspec.json.Encoder()
+
+_FastEncounter = msgspec.defstruct(
+    "_FastEncounter",
+    [(f.name, f.type, f.default) if f.default is not msgspec.NODEFAULT else (f.name, f.type)
+     for f in msgspec.structs.fields(Encounter)],
+    kw_only=True,
+    frozen=True,
+    forbid_unknown_fields=True,
+    gc=False,
+)
+_FAST_DECODER = msgspec.json.Decoder(_FastEncounter)
+
+_RESERVE = ReserveDesign()
+_MODES = tuple(MODE_NAMES)
+_INF = float("inf")
+_NAN = float("nan")
+_NO_LIMITS = (0.0, _INF)
+
+
+def _decode(line: bytes):
+    """The encounter of ``line``, or an :class:`EncounterErrorLine` (canonical message)."""
+    try:
+        enc = _FAST_DECODER.decode(line)
+    except (msgspec.ValidationError, msgspec.DecodeError):
+        return _slow(line)
+    lim = enc.speed_limits_mps
+    if lim is not UNSET and lim[0] > lim[1]:
+        return _slow(line)
+    return enc
+
+
+def _slow(line: bytes):
+    try:
+        return decode_encounter(line)
+    except EncounterError as exc:
+        return EncounterErrorLine(id=exc.encounter_id, error=str(exc))
+
+
+class _Chunk:
+    """The valid encounters of one chunk, as flat per-column lists of floats.
+
+    Numbers are copied out of each decoded Struct at once and the Struct is
+    dropped, so a chunk keeps no GC-tracked containers alive: holding 8192
+    decoded Structs (and their lists) made the cyclic GC rescan them over and
+    over, tripling the decode time.
+    """
+
+    __slots__ = ("ids", "lines", "where", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
+                 "reserve", "limits")
+
+    def __init__(self) -> None:
+        self.ids: list[str] = []
+        self.lines: list[bytes] = []
+        self.where: list[int] = []
+        self.p_o: list[float] = []
+        self.v_o: list[float] = []
+        self.p_i: list[float] = []
+        self.v_i: list[float] = []
+        self.sep: list[float] = []
+        self.look: list[float] = []
+        self.half: list[float] = []
+        self.reserve: list[float] = []
+        self.limits: list[float] = []
+
+    def add(self, enc, line: bytes, pos: int) -> None:
+        self.ids.append(enc.id)
+        self.lines.append(line)
+        self.where.append(pos)
+        self.p_o += enc.own.position
+        self.v_o += enc.own.velocity
+        self.p_i += enc.intruder.position
+        self.v_i += enc.intruder.velocity
+        self.sep.append(enc.separation_m)
+        self.look.append(enc.lookahead_s)
+        vol = enc.volume
+        self.half.append(vol.half_height_m if type(vol) is Cylinder else _INF)
+        self.reserve.append(_NAN if enc.reserve_m is UNSET else enc.reserve_m)
+        lim = enc.speed_limits_mps
+        self.limits += _NO_LIMITS if lim is UNSET else lim
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """Four (n, 3) vectors and six (n,) parameters, in kernel argument order."""
+        limits = np.array(self.limits).reshape(-1, 2)
+        return (np.array(self.p_o).reshape(-1, 3), np.array(self.v_o).reshape(-1, 3),
+                np.array(self.p_i).reshape(-1, 3), np.array(self.v_i).reshape(-1, 3),
+                np.array(self.sep), np.array(self.look), np.array(self.half),
+                np.array(self.reserve), limits[:, 0].copy(), limits[:, 1].copy())
+
+
+def _finite_rows(arrays: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Rows whose numbers are all finite (unset reserve is NaN, no V_max is +inf: allowed)."""
+    p_o, v_o, p_i, v_i, sep, look, half, reserve, v_min, v_max = arrays
+    return (np.isfinite(p_o).all(1) & np.isfinite(v_o).all(1) & np.isfinite(p_i).all(1)
+            & np.isfinite(v_i).all(1) & np.isfinite(sep) & np.isfinite(look) & np.isfinite(v_min)
+            & ~np.isinf(reserve) & ~np.isnan(half) & ~np.isnan(v_max))
+
+
+def _resolve(ids: list[str], arrays: tuple[np.ndarray, ...]) -> list[EncounterResult]:
+    """One vectorised detect-and-resolve over the stacked encounters of a chunk."""
+    p_o, v_o, p_i, v_i, sep, look, half, reserve, v_min, v_max = arrays
+    unset = np.isnan(reserve)
+    if unset.any():
+        design = reserve_radius(sep, _RESERVE.intruder_accel_mps2, _RESERVE.response_s, 0.0,
+                                _RESERVE.k_sigma, _RESERVE.extra_m)
+        reserve = np.where(unset, design, reserve)
+    det, res = detect_and_resolve(p_o, v_o, p_i, v_i, sep, look, reserve, half, v_min, v_max)
+    block = det.block
+    conflict = (block[:, 0] != 0.0).tolist()
+    t_cpa, d_cpa = block[:, 1].tolist(), block[:, 2].tolist()
+    t_in, t_out = block[:, 3].tolist(), block[:, 4].tolist()
+    block = res.block
+    modes = block[:, 0].astype(np.intp).tolist()
+    vel = block[:, 1:4].tolist()
+    dev = block[:, 4].tolist()
+    names = _MODES
+    return [
+        EncounterResult(
+            id=i, conflict=c, t_cpa_s=tc, d_cpa_m=dc,
+            t_in_s=ti if c else None, t_out_s=to if c else None,
+            resolution=EncounterResolution(mode=names[m], velocity=v, deviation_mps=d),
+        )
+        for i, c, tc, dc, ti, to, m, v, d in zip(ids, conflict, t_cpa, d_cpa, t_in, t_out,
+                                                 modes, vel, dev)
+    ]
+
+
+def process_lines(lines: Iterable[bytes]) -> tuple[list, int]:
+    """Output records of one chunk of input lines, blank ones skipped, and its error count.
+
+    Records are :class:`EncounterResult` or :class:`EncounterErrorLine`, one
+    per non-blank line, in order.
+    """
+    items: list = []
+    chunk = _Chunk()
+    add = chunk.add
+    decode = _decode
+    error_type = EncounterErrorLine
+    for line in lines:
+        if not line or line.isspace():
+            continue
+        item = decode(line)
+        if type(item) is error_type:
+            items.append(item)
+        else:
+            add(item, line, len(items))
+            items.append(None)
+    errors = len(items) - len(chunk.ids)
+    if chunk.ids:
+        arrays = chunk.arrays()
+        ok = _finite_rows(arrays)
+        ids, where = chunk.ids, chunk.where
+        if not ok.all():
+            # Guard only (msgspec's JSON decoder rejects out-of-range numbers):
+            # the canonical decoder names the non-finite field.
+            for k in np.flatnonzero(~ok).tolist():
+                item = _slow(chunk.lines[k])
+                if type(item) is not error_type:
+                    item = error_type(id=item.id, error="invalid encounter: non-finite number")
+                items[where[k]] = item
+                errors += 1
+            keep = np.flatnonzero(ok)
+            ids = [ids[k] for k in keep.tolist()]
+            where = [where[k] for k in keep.tolist()]
+            arrays = tuple(np.ascontiguousarray(a[keep]) for a in arrays)
+        if ids:
+            for pos, result in zip(where, _resolve(ids, arrays)):
+                items[pos] = result
+    return items, errors
+
+
+def run(in_stream: BinaryIO, out_stream: BinaryIO, *, chunk_lines: int = DEFAULT_CHUNK_LINES) -> int:
+    """Process a JSON Lines stream; 1 if any line was malformed, else 0.
+
+    ``in_stream`` is iterated line by line (a binary file, ``sys.stdin.buffer``
+    or any iterable of ``bytes`` lines); output goes to ``out_stream.write``,
+    one chunk at a time, flushed at the end.
+    """
+    if chunk_lines < 1:
+        raise ValueError(f"chunk_lines: expected >= 1, got {chunk_lines}")
+    failed = False
+    lines = iter(in_stream)
+    encode_lines = _ENCODER.encode_lines
+    while True:
+        chunk = list(itertools.islice(lines, chunk_lines))
+        if not chunk:
+            break
+        items, errors = process_lines(chunk)
+        failed = failed or errors > 0
+        if items:
+            out_stream.write(encode_lines(items))
+    flush = getattr(out_stream, "flush", None)
+    if flush is not None:
+        flush()
+    return 1 if failed else 0

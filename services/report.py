@@ -1,0 +1,221 @@
+"""Summary, trajectory table and the paper's Figure 11 from a flight's messages.
+
+Works on messages only (truth states and avoidance commands), so the same
+report comes from an in-process run, a distributed run or a recording.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from schemas import AvoidanceCommand, Cylinder, Scenario, VehicleState
+
+FIGURES = ("trajectory.png", "separation.png", "roll_command.png", "pitch_rate_command.png")
+
+
+@dataclass
+class Series:
+    """One vehicle's truth over time (rows = ticks)."""
+
+    t_s: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+def vehicle_series(truths: list[VehicleState]) -> dict[str, Series]:
+    by_vehicle: dict[str, list[VehicleState]] = {}
+    for t in truths:
+        by_vehicle.setdefault(t.vehicle, []).append(t)
+    return {
+        vid: Series(
+            t_s=np.array([m.header.stamp_ns for m in msgs]) * 1e-9,
+            position=np.array([m.position for m in msgs]),
+            velocity=np.array([m.velocity for m in msgs]),
+        )
+        for vid, msgs in by_vehicle.items()
+    }
+
+
+def command_series(commands: list[AvoidanceCommand]) -> dict[str, list[AvoidanceCommand]]:
+    out: dict[str, list[AvoidanceCommand]] = {}
+    for c in commands:
+        out.setdefault(c.vehicle, []).append(c)
+    return out
+
+
+def separations(scenario: Scenario, series: dict[str, Series]):
+    """Separation of every equipped vehicle from every other, on their common ticks.
+
+    Returns ``{(own, other): (t_s, distance_m, lost)}`` where ``lost`` marks
+    ticks inside the protected volume (sphere, or cylinder when configured).
+    """
+    volume = scenario.separation.volume
+    s = scenario.separation.minimum_m
+    out = {}
+    for own in (v.id for v in scenario.vehicles if v.equipped):
+        for other in (v.id for v in scenario.vehicles if v.id != own):
+            a, b = series[own], series[other]
+            n = min(len(a.t_s), len(b.t_s))
+            d = b.position[:n] - a.position[:n]
+            dist = np.linalg.norm(d, axis=1)
+            if isinstance(volume, Cylinder):
+                lost = (np.linalg.norm(d[:, :2], axis=1) < s) & (np.abs(d[:, 2]) < volume.half_height_m)
+            else:
+                lost = dist < s
+            out[(own, other)] = (a.t_s[:n], dist, lost)
+    return out
+
+
+def route_deviation_m(scenario: Scenario, vehicle: str, position: np.ndarray) -> np.ndarray:
+    """Distance of each position from the planned path: start, the waypoints, then straight on."""
+    spec = next(v for v in scenario.vehicles if v.id == vehicle)
+    pts = np.array([spec.position] + [list(w) for w in spec.route], dtype=np.float64)
+    if len(pts) == 1:
+        direction = np.asarray(spec.velocity, dtype=np.float64)
+    else:
+        direction = pts[-1] - pts[-2]
+    norm = np.linalg.norm(direction)
+    tail = pts[-1] + (direction / norm if norm > 0 else direction) * 1e7
+    pts = np.vstack([pts, tail])
+    best = np.full(len(position), np.inf)
+    for a, b in zip(pts[:-1], pts[1:]):
+        ab = b - a
+        length2 = ab @ ab
+        if length2 == 0:
+            continue
+        s = np.clip((position - a) @ ab / length2, 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(position - (a + s[:, None] * ab), axis=1))
+    return best
+
+
+def summarise(scenario: Scenario, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> dict:
+    """The run's safety and manoeuvre figures (see README, `aca simulate`)."""
+    series = vehicle_series(truths)
+    seps = separations(scenario, series)
+    min_sep, min_pair, min_t, lost = math.inf, None, None, False
+    for pair, (t, dist, lost_mask) in seps.items():
+        k = int(np.argmin(dist))
+        if dist[k] < min_sep:
+            min_sep, min_pair, min_t = float(dist[k]), list(pair), float(t[k])
+        lost = lost or bool(lost_mask.any())
+    lim = scenario.limits
+    by_vehicle = command_series(commands)
+    roll = np.array([abs(c.roll_cmd_rad) for c in commands]) if commands else np.zeros(1)
+    pitch = np.array([abs(c.pitch_rate_cmd_radps) for c in commands]) if commands else np.zeros(1)
+    vehicles = {}
+    for vid, cmds in by_vehicle.items():
+        dev = route_deviation_m(scenario, vid, series[vid].position)
+        modes = [c.mode for c in cmds]
+        dt = scenario.dt_s
+        vehicles[vid] = {
+            "max_route_deviation_m": float(dev.max()),
+            "final_route_deviation_m": float(dev[-1]),
+            "final_mode": modes[-1],
+            "rejoined_route": bool(dev[-1] < scenario.guidance.rejoin_cross_track_m and modes[-1] == "nominal"),
+            "time_in_mode_s": {m: modes.count(m) * dt for m in sorted(set(modes))},
+            "first_avoidance_s": next((c.header.stamp_ns * 1e-9 for c in cmds if c.mode != "nominal"), None),
+            "max_deviation_mps": float(max(c.deviation_mps for c in cmds)),
+        }
+    max_roll_deg = math.degrees(float(roll.max()))
+    max_pitch_dps = math.degrees(float(pitch.max()))
+    return {
+        "scenario": scenario.name,
+        "duration_s": scenario.duration_s,
+        "dt_s": scenario.dt_s,
+        "separation_minimum_m": scenario.separation.minimum_m,
+        "min_separation_m": min_sep,
+        "min_separation_pair": min_pair,
+        "min_separation_t_s": min_t,
+        "loss_of_separation": lost,
+        "max_abs_roll_cmd_deg": max_roll_deg,
+        "max_abs_pitch_rate_cmd_dps": max_pitch_dps,
+        "roll_limit_deg": lim.roll_max_deg,
+        "pitch_rate_limit_dps": lim.pitch_rate_max_dps,
+        "commands_within_limits": bool(max_roll_deg <= lim.roll_max_deg + 1e-9
+                                       and max_pitch_dps <= lim.pitch_rate_max_dps + 1e-9),
+        "vehicles": vehicles,
+    }
+
+
+def write_trajectory_csv(path: Path, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> None:
+    """One row per vehicle per tick; the equipped rows carry the mode and commands of that tick."""
+    cmd = {(c.vehicle, c.header.stamp_ns): c for c in commands}
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "vehicle", "x", "y", "z", "vx", "vy", "vz", "mode", "roll_cmd_rad",
+                    "pitch_rate_cmd_radps", "speed_cmd_mps", "cmd_vx", "cmd_vy", "cmd_vz"])
+        for t in truths:
+            c = cmd.get((t.vehicle, t.header.stamp_ns))
+            extra = ([c.mode, repr(c.roll_cmd_rad), repr(c.pitch_rate_cmd_radps), repr(c.speed_cmd_mps),
+                      *map(repr, c.velocity)] if c else [""] * 7)
+            w.writerow([repr(t.header.stamp_ns * 1e-9), t.vehicle, *map(repr, t.position),
+                        *map(repr, t.velocity), *extra])
+
+
+def write_figures(out: Path, scenario: Scenario, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> None:
+    """Figure 11 (a)-(d): 3D paths, separation, roll command, pitch-rate command."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = vehicle_series(truths)
+    fig = plt.figure(figsize=(8, 6))
+    ax = fig.add_subplot(projection="3d")
+    for vid, s in series.items():
+        ax.plot(s.position[:, 0], s.position[:, 1], s.position[:, 2], label=vid)
+        ax.scatter(*s.position[0], marker="o")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_zlabel("up (m)")
+    ax.set_title(f"{scenario.name}: trajectories")
+    ax.legend()
+    fig.savefig(out / "trajectory.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for (own, other), (t, dist, _) in separations(scenario, series).items():
+        ax.plot(t, dist, label=f"{own} - {other}")
+    ax.axhline(scenario.separation.minimum_m, linestyle="--", color="k", label="safety interval S")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("separation (m)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("separation")
+    fig.tight_layout()
+    fig.savefig(out / "separation.png", dpi=110)
+    plt.close(fig)
+
+    lim = scenario.limits
+    for name, attr, limit, ylabel in (
+        ("roll_command.png", "roll_cmd_rad", lim.roll_max_deg, "roll command (deg)"),
+        ("pitch_rate_command.png", "pitch_rate_cmd_radps", lim.pitch_rate_max_dps, "pitch-rate command (deg/s)"),
+    ):
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for vid, cmds in command_series(commands).items():
+            ax.plot([c.header.stamp_ns * 1e-9 for c in cmds], [math.degrees(getattr(c, attr)) for c in cmds],
+                    label=vid)
+        for sign in (1, -1):
+            ax.axhline(sign * limit, linestyle="--", color="k")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+
+
+def write_report(out: Path, scenario: Scenario, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> dict:
+    """Write summary.json, trajectory.csv and the four figures into ``out``; return the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(scenario, truths, commands)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_trajectory_csv(out / "trajectory.csv", truths, commands)
+    write_figures(out, scenario, truths, commands)
+    return summary

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas import AvoidanceCommand, Cylinder, Scenario, VehicleState
+from services.kernels.route import planned_path
 
 FIGURES = ("trajectory.png", "separation.png", "roll_command.png", "pitch_rate_command.png")
 
@@ -73,16 +74,9 @@ def separations(scenario: Scenario, series: dict[str, Series]):
 
 
 def route_deviation_m(scenario: Scenario, vehicle: str, position: np.ndarray) -> np.ndarray:
-    """Distance of each position from the planned path: start, the waypoints, then straight on."""
+    """Distance of each position from the planned path (start, waypoints, then straight on)."""
     spec = next(v for v in scenario.vehicles if v.id == vehicle)
-    pts = np.array([spec.position] + [list(w) for w in spec.route], dtype=np.float64)
-    if len(pts) == 1:
-        direction = np.asarray(spec.velocity, dtype=np.float64)
-    else:
-        direction = pts[-1] - pts[-2]
-    norm = np.linalg.norm(direction)
-    tail = pts[-1] + (direction / norm if norm > 0 else direction) * 1e7
-    pts = np.vstack([pts, tail])
+    pts = np.vstack([spec.position, planned_path(spec.position, spec.velocity, spec.route)])
     best = np.full(len(position), np.inf)
     for a, b in zip(pts[:-1], pts[1:]):
         ab = b - a

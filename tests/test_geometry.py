@@ -124,7 +124,7 @@ def test_prop3_conflict_iff_separation_drops_below_s(p_o, v_o, p_i, v_i, sep, ho
 @given(vec, vel, vec, vel, st.floats(10, 500))
 def test_theorem_1_matches_unbounded_detection(p_o, v_o, p_i, v_i, sep):
     cone = in_collision_cone(p_o, v_o, p_i, v_i, sep)[0]
-    det = detect(p_o, v_o, p_i, v_i, sep, 1e12)
+    det = detect(p_o, v_o, p_i, v_i, sep, np.inf)
     if abs(det.d_cpa_m[0] - sep) > 1e-6 * sep:
         assert cone == det.conflict[0]
 

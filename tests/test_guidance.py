@@ -84,7 +84,14 @@ def test_unsaturated_roll_target():
     e = 5.0 * DEG
     v_cmd = [40 * math.sin(e), 40 * math.cos(e), 0]
     r = cmds([0, 40, 0], v_cmd, prev=0.0, dt=10.0)  # rate limit inactive
-    assert r.roll_cmd_rad[0] == pytest.approx(math.atan(40 * e / (G * TAU)))
+    # dead-zone: the error beyond the 1 deg band drives the turn
+    assert r.roll_cmd_rad[0] == pytest.approx(math.atan(40 * (e - HDB) / (G * TAU)))
+
+
+def test_roll_target_is_continuous_at_the_deadband_edge():
+    just_outside = HDB * (1 + 1e-6)
+    v_cmd = [40 * math.sin(just_outside), 40 * math.cos(just_outside), 0]
+    assert abs(cmds([0, 40, 0], v_cmd, dt=10.0).roll_cmd_rad[0]) < 1e-7
 
 
 def test_heading_error_wraps_across_south():
@@ -115,9 +122,9 @@ def test_pitch_rate_climb_descend_hold():
     small = 2.0 * DEG
     climb = velocity_from(40, 0, small)
     r = cmds(v, climb)
-    assert r.pitch_rate_cmd_radps[0] == pytest.approx(small / TAU)
+    assert r.pitch_rate_cmd_radps[0] == pytest.approx((small - PDB) / TAU)
     r = cmds(v, velocity_from(40, 0, -small))
-    assert r.pitch_rate_cmd_radps[0] == pytest.approx(-small / TAU)
+    assert r.pitch_rate_cmd_radps[0] == pytest.approx(-(small - PDB) / TAU)
     r = cmds(v, velocity_from(40, 0, 0.3 * DEG))  # inside path dead-band
     assert r.pitch_rate_cmd_radps[0] == 0.0
     r = cmds(v, velocity_from(40, 0, 45 * DEG))  # saturates

@@ -34,7 +34,7 @@ import numpy as np
 from schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Tracks, VehicleState
 from services.kernels.guidance import guidance_commands
 from services.kernels.resolution import MODE_EMERGENCY, MODE_NONE, detect_and_resolve
-from services.kernels.route import route_desired_velocity
+from services.kernels.route import planned_path, route_desired_velocity
 
 NOMINAL, AVOID, EMERGENCY, RETURN = "nominal", "avoid", "emergency", "return"
 
@@ -63,12 +63,15 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True):
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
-        """The cruise speed is the vehicle's initial speed; angles become radians here."""
+        """The cruise speed is the vehicle's initial speed; the route goes on past its last waypoint.
+
+        Angles become radians here, at the edge.
+        """
         spec = next(v for v in scenario.vehicles if v.id == vehicle)
         lim, gd = scenario.limits, scenario.guidance
         return cls(
             vehicle=vehicle,
-            route=[list(w) for w in spec.route],
+            route=planned_path(spec.position, spec.velocity, spec.route).tolist(),
             cruise_speed_mps=math.sqrt(sum(c * c for c in spec.velocity)),
             lookahead_s=scenario.separation.lookahead_s,
             dt_s=scenario.dt_s,

@@ -6,9 +6,14 @@ Reconstruction (../shared/MATH.md, "Guidance law"):
 
 * Heading error e = wrap(ψ_c − ψ) ∈ (−π, π]. A reversal (e = π exactly)
   therefore turns right.
+* Dead-bands as dead-zones: inside the band the command is zero (Table 1:
+  wings level; Table 2: hold); outside, the error *beyond* the band drives
+  the law, e' = sign(e)(|e| − band). The command is then continuous at the
+  band edge, so an error hovering there (route tracking, sensor noise) gives
+  no bank or pitch-rate spikes; the price is a steady error up to the band.
 * Roll (Table 1): |e| ≤ heading dead-band → wings level (target 0);
-  otherwise the coordinated turn that achieves the turn rate e/τ,
-  φ_target = atan(V_h e / (g τ)) (computed as ``atan2(V_h e, g τ)``, which is
+  otherwise the coordinated turn that achieves the turn rate e'/τ,
+  φ_target = atan(V_h e' / (g τ)) (computed as ``atan2(V_h e, g τ)``, which is
   the same for τ > 0 and cannot divide by zero), saturated at ±φ_max.
   Positive error → right turn, φ > 0 (heading is clockwise from north, so a
   positive bank increases ψ).
@@ -18,7 +23,7 @@ Reconstruction (../shared/MATH.md, "Guidance law"):
   second); pass another value for a different roll-rate limit. The previous
   command is first clamped into ±φ_max, so the output always is within
   ±φ_max.
-* Pitch rate (Table 2): q_c = (γ_c − γ)/τ, zero when |γ_c − γ| ≤ path
+* Pitch rate (Table 2): q_c = (γ_c − γ)'/τ, zero when |γ_c − γ| ≤ path
   dead-band (hold), saturated at ±q_max (climb / descend).
 * Speed: V_c = |v_cmd|.
 * Degenerate inputs: when v or v_cmd has horizontal speed below
@@ -59,6 +64,16 @@ def _clip(x, lo, hi):
     return x
 
 
+@njit(cache=True, inline="always")
+def _dead_zone(e, band):
+    """0 inside ``[-band, band]``, else the part of ``e`` beyond the band."""
+    if e > band:
+        return e - band
+    if e < -band:
+        return e + band
+    return 0.0
+
+
 @njit(cache=True)
 def guidance_row(ve, vn, vu, ce, cn, cu, prev_roll, dt, tau, roll_max,
                  roll_rate_max, q_max, heading_db, path_db, hold_speed):
@@ -75,23 +90,18 @@ def guidance_row(ve, vn, vu, ce, cn, cu, prev_roll, dt, tau, roll_max,
         e = 0.0
     else:
         e = wrap_pi_row(psi_c - psi)
-    if abs(e) <= heading_db:
-        target = 0.0
-    else:
-        target = _clip(math.atan2(vh * e, G * tau), -roll_max, roll_max)
+    e = _dead_zone(e, heading_db)
+    target = _clip(math.atan2(vh * e, G * tau), -roll_max, roll_max)
     prev = _clip(prev_roll, -roll_max, roll_max)
     step = roll_rate_max * dt
-    roll_cmd = prev + _clip(target - prev, -step, step)
+    # prev + (target - prev) can round one ulp past the limit: clip the sum too.
+    roll_cmd = _clip(prev + _clip(target - prev, -step, step), -roll_max, roll_max)
 
     # --- pitch rate (Table 2) ---
     if speed_c == 0.0:
         q_cmd = 0.0
     else:
-        dg = gamma_c - gamma
-        if abs(dg) <= path_db:
-            q_cmd = 0.0
-        else:
-            q_cmd = _clip(dg / tau, -q_max, q_max)
+        q_cmd = _clip(_dead_zone(gamma_c - gamma, path_db) / tau, -q_max, q_max)
     return roll_cmd, q_cmd, speed_c
 
 

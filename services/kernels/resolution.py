@@ -65,6 +65,23 @@ def _right_of(x, y, z, fx, fy):
 
 
 @njit(cache=True, inline="always")
+def _unit_normal(px, py, pz, ex, ey, ez):
+    """The unit part of p normal to the unit e (Gram-Schmidt twice), or 0 when p is along e.
+
+    Twice, because when u_d nearly points at the intruder one pass leaves a
+    rounding error along e_r as large as the normal part itself.
+    """
+    n0 = np.sqrt(px * px + py * py + pz * pz)
+    for _ in range(2):
+        d = px * ex + py * ey + pz * ez
+        px, py, pz = px - d * ex, py - d * ey, pz - d * ez
+    w = np.sqrt(px * px + py * py + pz * pz)
+    if w <= 1e-9 * n0 or w == 0.0:
+        return 0.0, 0.0, 0.0
+    return px / w, py / w, pz / w
+
+
+@njit(cache=True, inline="always")
 def _ray_speed_window(vix, viy, viz, tx, ty, tz, s_star, v_min, v_max):
     """The admissible ``s >= 0`` nearest ``s_star`` on ``v_i + s t``, or -1 if none.
 
@@ -125,16 +142,12 @@ def resolve_row(pox, poy, poz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz,
         a = ux * ex + uy * ey + uz * ez
         px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
         w = np.sqrt(px * px + py * py + pz * pz)
-        if w <= np.tan(special_tol) * a or w == 0.0:
-            h = hx * ex + hy * ey + hz * ez
-            px, py, pz = hx - h * ex, hy - h * ey, hz - h * ez
-            w = np.sqrt(px * px + py * py + pz * pz)
-            if w > 1e-9 * np.sqrt(hx * hx + hy * hy + hz * hz):
-                px, py, pz = px / w, py / w, pz / w
-            else:
+        if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
+            px, py, pz = _unit_normal(hx, hy, hz, ex, ey, ez)
+            if px == 0.0 and py == 0.0 and pz == 0.0:
                 px, py, pz = _right_of(ex, ey, ez, vdx, vdy)
         else:
-            px, py, pz = px / w, py / w, pz / w
+            px, py, pz = _unit_normal(px, py, pz, ex, ey, ez)
         for side in (1.0, -1.0):
             tx = cos_a * ex + side * sin_a * px
             ty = cos_a * ey + side * sin_a * py

@@ -28,6 +28,10 @@ Choices (documented here, parameters where a user may want another one):
   the leg.
 * ``cross_track_m`` = distance (3D, ≥ 0) from the position to the infinite
   leg line, for the avoid/return hysteresis of the avoidance step.
+* A route does not end at its last waypoint: :func:`planned_path` extends
+  the last leg (or, with no waypoints, the initial velocity) far ahead, so
+  the vehicle rejoins and keeps the final track after an avoidance instead
+  of holding whatever heading it had when it passed the last waypoint.
 * No waypoints or past the last one: hold the current velocity direction at
   cruise speed, v_d = cruise · unit(velocity), cross-track 0. A zero
   velocity then gives v_d = 0 (no direction to hold; the guidance law holds
@@ -44,7 +48,9 @@ from numba import njit
 
 from ._arrays import check_limits, first_outside, limits, params, same_rows, stride, vectors
 
-__all__ = ["RouteGuidance", "route_desired_velocity"]
+__all__ = ["RouteGuidance", "planned_path", "route_desired_velocity"]
+
+EXTENSION_M = 1.0e7
 
 
 class RouteGuidance(NamedTuple):
@@ -227,3 +233,21 @@ def route_desired_velocity(position, velocity, waypoints, n_waypoints,
     xt_out = np.empty(n)
     _route_loop(pos, vel, wps, ints, ls, prm, v_ls, idx_out, xt_out)
     return RouteGuidance(v_ls[0], idx_out, v_ls[1], xt_out)
+
+
+def planned_path(start, velocity, waypoints, extension_m=EXTENSION_M) -> np.ndarray:
+    """The waypoints to fly, ``(W + 1, 3)``: ``waypoints`` then a point ``extension_m`` beyond.
+
+    The extra point continues the last leg (from ``start`` when there is
+    one waypoint), or the initial ``velocity`` when there are none; a zero
+    velocity and no waypoints gives just the start (hold position ahead).
+    """
+    start = np.asarray(start, dtype=np.float64).reshape(3)
+    wps = np.asarray(waypoints, dtype=np.float64).reshape(-1, 3)
+    points = np.vstack([start, wps])
+    direction = points[-1] - points[-2] if len(points) > 1 else np.asarray(velocity, dtype=np.float64)
+    norm = float(np.linalg.norm(direction))
+    if norm == 0.0:
+        return wps
+    return np.vstack([wps, points[-1] + direction * (extension_m / norm)])
+

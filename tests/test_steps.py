@@ -1,0 +1,143 @@
+"""The pure service steps: conflict assessment, avoidance mode machine, sim."""
+
+import math
+
+import pytest
+
+from schemas import (
+    THREAT_CLEAR, THREAT_CONFLICT, THREAT_EMERGENCY, THREAT_PROXIMATE, Header, Track, Tracks, VehicleState,
+    load_scenario,
+)
+from services.avoidance import step as avoidance
+from services.conflict import step as conflict
+from services.sim import step as sim
+
+SCENARIO = load_scenario("""
+name = "unit"
+duration_s = 100.0
+dt_s = 0.1
+[separation]
+minimum_m = 150.0
+lookahead_s = 60.0
+[[vehicles]]
+id = "own"
+equipped = true
+position = [0.0, 0.0, 1000.0]
+velocity = [40.0, 0.0, 0.0]
+route = [[8000.0, 0.0, 1000.0]]
+[[vehicles]]
+id = "intruder"
+position = [4000.0, 0.0, 1000.0]
+velocity = [-40.0, 0.0, 0.0]
+""")
+CONFLICT = conflict.ConflictConfig.from_scenario(SCENARIO)
+AVOID = avoidance.AvoidanceConfig.from_scenario(SCENARIO, "own")
+
+
+def state(pos, vel, stamp_ns=0, vehicle="own"):
+    return VehicleState(header=Header(stamp_ns=stamp_ns, seq=0, source="test"), vehicle=vehicle,
+                        position=list(map(float, pos)), velocity=list(map(float, vel)),
+                        speed_mps=math.hypot(*vel), heading_rad=0.0, flight_path_rad=0.0, roll_rad=0.0)
+
+
+def tracks(*rows, stamp_ns=0, sigma_m=0.0):
+    cov = [0.0] * 36
+    cov[0] = cov[7] = cov[14] = sigma_m**2 / 3
+    return Tracks(header=Header(stamp_ns=stamp_ns, seq=0, source="test"), vehicle="own",
+                  tracks=[Track(track_id=f"t{k}", status="confirmed", position=list(map(float, p)),
+                                velocity=list(map(float, v)), covariance=cov) for k, (p, v) in enumerate(rows)])
+
+
+def assess(own, trk):
+    return conflict.step(conflict.ConflictState(), own, trk, CONFLICT)[1]
+
+
+def test_threat_levels():
+    own = state([0, 0, 1000], [40, 0, 0])
+    trk = tracks(
+        ([4000, 0, 1000], [-40, 0, 0]),      # head-on: conflict
+        ([4000, 160, 1000], [-40, 0, 0]),    # misses by 160 m: inside the 175 m reserve only
+        ([4000, 2000, 1000], [-40, 0, 0]),   # far abeam: clear
+        ([100, 0, 1000], [40, 0, 0]),        # 100 m ahead: inside the reserve
+    )
+    out = assess(own, trk)
+    assert [a.threat_level for a in out.assessments] == [THREAT_CONFLICT, THREAT_PROXIMATE, THREAT_CLEAR,
+                                                         THREAT_EMERGENCY]
+    head_on = out.assessments[0]
+    assert head_on.conflict and head_on.t_cpa_s == 50.0 and head_on.t_in_s == pytest.approx(48.125)
+    assert head_on.reserve_m == pytest.approx(175.0)
+    assert out.assessments[2].t_in_s is not None and not out.assessments[2].conflict
+    assert "t_in_s" not in __import__("msgspec").json.encode(out.assessments[2]).decode()
+
+
+def test_reserve_inflated_by_track_uncertainty():
+    out = assess(state([0, 0, 1000], [40, 0, 0]), tracks(([4000, 0, 1000], [-40, 0, 0]), sigma_m=20.0))
+    assert out.assessments[0].reserve_m == pytest.approx(175.0 + 3 * 20.0)
+
+
+def run_avoidance(st, own, trk):
+    return avoidance.step(st, own, trk, assess(own, trk), AVOID)
+
+
+def test_nominal_flies_the_route():
+    st, cmd = run_avoidance(avoidance.AvoidanceState(), state([0, 0, 1000], [40, 0, 0]), tracks())
+    assert cmd.mode == "nominal" and cmd.velocity == [40.0, 0.0, 0.0] and cmd.roll_cmd_rad == 0.0
+    assert cmd.deviation_mps == 0.0 and cmd.waypoint == [500.0, 0.0, 1000.0]
+
+
+def test_head_on_avoids_to_the_right_with_a_right_bank():
+    st, cmd = run_avoidance(avoidance.AvoidanceState(), state([0, 0, 1000], [40, 0, 0]),
+                            tracks(([4000, 0, 1000], [-40, 0, 0])))
+    assert cmd.mode == "avoid" and cmd.threat_track_id == "t0"
+    assert cmd.velocity[1] < 0  # east-bound: right is south
+    assert cmd.roll_cmd_rad > 0  # positive roll = right turn
+    assert cmd.deviation_mps == pytest.approx(80 * 175 / 4000, rel=1e-9)
+    assert st.side[1] < 0
+
+
+def test_emergency_inside_reserve():
+    _, cmd = run_avoidance(avoidance.AvoidanceState(), state([0, 0, 1000], [40, 0, 0]),
+                           tracks(([100, 0, 1000], [0, 0, 0])))
+    assert cmd.mode == "emergency"
+    assert cmd.velocity == pytest.approx([-60.0, 0.0, 0.0])
+
+
+def test_hysteresis_then_return_then_nominal():
+    st = avoidance.AvoidanceState(mode="avoid", last_stamp_ns=0, leg_start=[0.0, 0.0, 1000.0])
+    own_off = state([1000, -100, 1000], [40, 0, 0], stamp_ns=100_000_000)
+    st, cmd = run_avoidance(st, own_off, tracks())
+    assert cmd.mode == "avoid" and st.clear_s == pytest.approx(0.1)  # clear, but not for hold_s yet
+    t = 100_000_000
+    while cmd.mode == "avoid":
+        t += 100_000_000
+        st, cmd = run_avoidance(st, state([1000, -100, 1000], [40, 0, 0], stamp_ns=t), tracks())
+    assert cmd.mode == "return" and t == pytest.approx(2.0e9, abs=1.5e8)
+    assert cmd.velocity[1] > 0  # back toward the route (north)
+    st, cmd = run_avoidance(st, state([1100, 0.0, 1000], [40, 0, 0], stamp_ns=t + 100_000_000), tracks())
+    assert cmd.mode == "nominal"
+
+
+def test_hysteresis_keeps_avoiding_inside_the_inflated_reserve():
+    # Desired velocity misses by 180 m: clear of the 175 m reserve, inside 175 * 1.1 = 192.5 m.
+    own = state([0, 0, 1000], [40, 0, 0], stamp_ns=100_000_000)
+    trk = tracks(([4000, 180, 1000], [-40, 0, 0]))
+    _, fresh = run_avoidance(avoidance.AvoidanceState(), own, trk)
+    _, held = run_avoidance(avoidance.AvoidanceState(mode="avoid", last_stamp_ns=0), own, trk)
+    assert fresh.mode == "nominal" and held.mode == "avoid" and held.deviation_mps > 0
+
+
+def test_commands_respect_limits():
+    st = avoidance.AvoidanceState()
+    _, cmd = run_avoidance(st, state([0, 0, 1000], [0, 40, 0]), tracks(([100, 0, 1000], [0, 0, 0])))
+    assert abs(cmd.roll_cmd_rad) <= AVOID.roll_max_rad * AVOID.dt_s + 1e-12  # rate limit from level
+    assert abs(cmd.pitch_rate_cmd_radps) <= AVOID.pitch_rate_max_radps
+    assert AVOID.speed_min_mps <= cmd.speed_cmd_mps <= AVOID.speed_max_mps
+
+
+def test_sim_straight_and_answering():
+    cfg = sim.SimConfig.from_scenario(SCENARIO)
+    st, truths = sim.init(SCENARIO, cfg)
+    assert [t.vehicle for t in truths] == ["own", "intruder"] and truths[0].header.stamp_ns == 0
+    st, truths = sim.step(st, {}, cfg)
+    assert truths[1].position == [3996.0, 0.0, 1000.0] and truths[1].header.stamp_ns == 100_000_000
+    assert truths[0].position == pytest.approx([4.0, 0.0, 1000.0])

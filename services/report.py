@@ -53,14 +53,19 @@ def command_series(commands: list[AvoidanceCommand]) -> dict[str, list[Avoidance
 def separations(scenario: Scenario, series: dict[str, Series]):
     """Separation of every equipped vehicle from every other, on their common ticks.
 
+    With no equipped vehicle (an unequipped baseline), every pair counts.
     Returns ``{(own, other): (t_s, distance_m, lost)}`` where ``lost`` marks
     ticks inside the protected volume (sphere, or cylinder when configured).
     """
     volume = scenario.separation.volume
     s = scenario.separation.minimum_m
+    ids = [v.id for v in scenario.vehicles]
+    owners = [v.id for v in scenario.vehicles if v.equipped] or ids
     out = {}
-    for own in (v.id for v in scenario.vehicles if v.equipped):
-        for other in (v.id for v in scenario.vehicles if v.id != own):
+    for own in owners:
+        for other in ids:
+            if other == own or (other, own) in out:
+                continue
             a, b = series[own], series[other]
             n = min(len(a.t_s), len(b.t_s))
             d = b.position[:n] - a.position[:n]

@@ -1,0 +1,69 @@
+"""`aca simulate` on every shipped scenario, determinism, and the unequipped baseline."""
+
+import csv
+import json
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from schemas import load_scenario
+from services.cli import main
+from services.report import FIGURES
+from services.simulate import fly
+
+SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "deploy" / "scenarios").glob("*.toml"))
+
+
+def test_scenarios_shipped():
+    names = {p.stem for p in SCENARIOS}
+    assert {"paper", "crossing", "overtaking", "climbing", "vertical", "cylinder"} <= names
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_simulate_every_scenario(path, tmp_path):
+    assert main(["simulate", str(path), "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    scenario = load_scenario(path)
+    assert summary["loss_of_separation"] is False
+    assert summary["min_separation_m"] > scenario.separation.minimum_m
+    assert summary["max_abs_roll_cmd_deg"] <= scenario.limits.roll_max_deg + 1e-9
+    assert summary["max_abs_pitch_rate_cmd_dps"] <= scenario.limits.pitch_rate_max_dps + 1e-9
+    for vehicle in summary["vehicles"].values():
+        assert vehicle["rejoined_route"], vehicle
+        assert vehicle["time_in_mode_s"].get("avoid", 0) > 0  # every scenario is a real conflict
+    for name in FIGURES:
+        assert (tmp_path / name).stat().st_size > 10_000
+    with open(tmp_path / "trajectory.csv") as f:
+        rows = list(csv.DictReader(f))
+    ticks = round(scenario.duration_s / scenario.dt_s) + 1
+    assert len(rows) == ticks * len(scenario.vehicles)
+    assert {"t_s", "vehicle", "x", "y", "z", "vx", "vy", "vz", "mode", "roll_cmd_rad"} <= set(rows[0])
+    equipped = {v.id for v in scenario.vehicles if v.equipped}
+    assert all(r["mode"] for r in rows[:-len(scenario.vehicles)] if r["vehicle"] in equipped)
+
+
+def test_unequipped_paper_encounter_loses_separation(tmp_path):
+    text = (SCENARIOS[0].parent / "paper.toml").read_text().replace("equipped = true", "equipped = false")
+    flight = fly(load_scenario(text))
+    assert flight.commands == []
+    from services.report import summarise
+
+    summary = summarise(flight.scenario, flight.truths, flight.commands)
+    assert summary["loss_of_separation"] and summary["min_separation_m"] == pytest.approx(1000**0.5, rel=1e-3)
+
+
+def test_flight_is_deterministic():
+    scenario = load_scenario(SCENARIOS[0].parent / "paper.toml")
+    a, b = fly(scenario), fly(scenario)
+    enc = msgspec.json.Encoder()
+    for kind in ("truths", "assessments", "commands"):
+        assert [enc.encode(m) for m in getattr(a, kind)] == [enc.encode(m) for m in getattr(b, kind)]
+
+
+def test_recorded_messages_carry_stamps_from_the_scenario_clock():
+    scenario = load_scenario(SCENARIOS[0].parent / "paper.toml")
+    flight = fly(scenario)
+    stamps = sorted({t.header.stamp_ns for t in flight.truths})
+    assert stamps[:3] == [0, 50_000_000, 100_000_000]
+    assert [c.header.stamp_ns for c in flight.commands] == stamps[:-1]

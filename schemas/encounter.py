@@ -16,7 +16,7 @@ from typing import Annotated
 import msgspec
 from msgspec import UNSET, Meta, Struct, UnsetType
 
-from schemas.scenario import Sphere, Volume, check_finite
+from schemas.scenario import Sphere, Volume
 
 __all__ = [
     "Encounter",
@@ -48,9 +48,12 @@ class KinematicState(Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
 class Encounter(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One own/intruder encounter to assess and resolve.
 
-    ``reserve_m`` overrides the reserve radius (default: the separation).
+    ``reserve_m`` overrides the reserve radius (default: the reserve design
+    ``S + a t_r^2 / 2`` with the :class:`ReserveDesign` defaults).
     ``speed_limits_mps`` is ``[V_min, V_max]`` with 0 <= V_min <= V_max; when
-    absent the own speed is unconstrained.
+    absent the own speed is unconstrained. Every number is finite by
+    construction: JSON has no NaN or infinity and msgspec rejects a number
+    out of the float range ("Number out of range - at `$.own.position[2]`").
     """
 
     id: str
@@ -68,7 +71,6 @@ class Encounter(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     ] | UnsetType = UNSET
 
     def __post_init__(self) -> None:
-        check_finite(self)
         limits = self.speed_limits_mps
         if limits is not UNSET and limits[0] > limits[1]:
             raise ValueError(

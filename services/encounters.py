@@ -22,22 +22,12 @@ defaults and sigma 0; ``speed_limits_mps`` absent is ``[0, inf]``. For a
 cylinder, ``separation_m`` is its horizontal radius; the resolution always
 uses the reserve sphere.
 
-Streaming: lines are read in chunks of ``chunk_lines``; each chunk is
+Streaming: lines are read in chunks of ``chunk_lines`` (default 1024: on
+the reference machine 256-1024 were fastest, 8192 ~20 % slower from cache
+and GC pressure; the per-chunk kernel call costs microseconds); each chunk is
 decoded, its valid rows stacked into ``(n, 3)`` arrays and per-row parameter
 arrays, resolved by ONE vectorised ``detect_and_resolve`` call and written
 before the next chunk is read, so memory is bounded by the chunk, not the file.
-
-Decoding fast path: :func:`schemas.encounter.decode_encounter` is the
-definition of a valid line, but its ``__post_init__`` (a Python walk of every
-float for finiteness) costs ~6 us a line, more than the whole budget of the
-tool. Lines are therefore first decoded with :data:`_FAST_DECODER`, a Struct
-built from ``Encounter``'s own field list (same types, constraints and
-defaults, so it cannot drift) but without ``__post_init__``; its two checks
-are redone here: V_min <= V_max per row, and finiteness on the stacked
-arrays (msgspec's JSON decoder already rejects out-of-range numbers, so this
-is a guard only). Any line the fast path rejects is decoded again with
-``decode_encounter``, so every error message is the canonical one and a line
-is accepted exactly when ``decode_encounter`` accepts it.
 """
 
 from __future__ import annotations
@@ -49,7 +39,7 @@ import msgspec
 import numpy as np
 from msgspec import UNSET, Struct
 
-from schemas.encounter import Encounter, EncounterError, decode_encounter
+from schemas.encounter import EncounterError, decode_encounter
 from schemas.scenario import Cylinder, ReserveDesign
 from services.kernels.resolution import MODE_NAMES, detect_and_resolve, reserve_radius
 
@@ -94,17 +84,6 @@ class EncounterErrorLine(Struct, kw_only=True, gc=False):
 
 _ENCODER = msgspec.json.Encoder()
 
-_FastEncounter = msgspec.defstruct(
-    "_FastEncounter",
-    [(f.name, f.type, f.default) if f.default is not msgspec.NODEFAULT else (f.name, f.type)
-     for f in msgspec.structs.fields(Encounter)],
-    kw_only=True,
-    frozen=True,
-    forbid_unknown_fields=True,
-    gc=False,
-)
-_FAST_DECODER = msgspec.json.Decoder(_FastEncounter)
-
 _RESERVE = ReserveDesign()
 _MODES = tuple(MODE_NAMES)
 _INF = float("inf")
@@ -113,18 +92,7 @@ _NO_LIMITS = (0.0, _INF)
 
 
 def _decode(line: bytes):
-    """The encounter of ``line``, or an :class:`EncounterErrorLine` (canonical message)."""
-    try:
-        enc = _FAST_DECODER.decode(line)
-    except (msgspec.ValidationError, msgspec.DecodeError):
-        return _slow(line)
-    lim = enc.speed_limits_mps
-    if lim is not UNSET and lim[0] > lim[1]:
-        return _slow(line)
-    return enc
-
-
-def _slow(line: bytes):
+    """The encounter of ``line``, or an :class:`EncounterErrorLine` naming the field."""
     try:
         return decode_encounter(line)
     except EncounterError as exc:
@@ -135,17 +103,16 @@ class _Chunk:
     """The valid encounters of one chunk, as flat per-column lists of floats.
 
     Numbers are copied out of each decoded Struct at once and the Struct is
-    dropped, so a chunk keeps no GC-tracked containers alive: holding 8192
-    decoded Structs (and their lists) made the cyclic GC rescan them over and
-    over, tripling the decode time.
+    dropped, so a chunk keeps no GC-tracked containers alive: holding a
+    chunk of decoded Structs (and their lists) made the cyclic GC rescan them
+    over and over, tripling the decode time.
     """
 
-    __slots__ = ("ids", "lines", "where", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
+    __slots__ = ("ids", "where", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
                  "reserve", "limits")
 
     def __init__(self) -> None:
         self.ids: list[str] = []
-        self.lines: list[bytes] = []
         self.where: list[int] = []
         self.p_o: list[float] = []
         self.v_o: list[float] = []
@@ -157,9 +124,8 @@ class _Chunk:
         self.reserve: list[float] = []
         self.limits: list[float] = []
 
-    def add(self, enc, line: bytes, pos: int) -> None:
+    def add(self, enc, pos: int) -> None:
         self.ids.append(enc.id)
-        self.lines.append(line)
         self.where.append(pos)
         self.p_o += enc.own.position
         self.v_o += enc.own.velocity
@@ -180,14 +146,6 @@ class _Chunk:
                 np.array(self.p_i).reshape(-1, 3), np.array(self.v_i).reshape(-1, 3),
                 np.array(self.sep), np.array(self.look), np.array(self.half),
                 np.array(self.reserve), limits[:, 0].copy(), limits[:, 1].copy())
-
-
-def _finite_rows(arrays: tuple[np.ndarray, ...]) -> np.ndarray:
-    """Rows whose numbers are all finite (unset reserve is NaN, no V_max is +inf: allowed)."""
-    p_o, v_o, p_i, v_i, sep, look, half, reserve, v_min, v_max = arrays
-    return (np.isfinite(p_o).all(1) & np.isfinite(v_o).all(1) & np.isfinite(p_i).all(1)
-            & np.isfinite(v_i).all(1) & np.isfinite(sep) & np.isfinite(look) & np.isfinite(v_min)
-            & ~np.isinf(reserve) & ~np.isnan(half) & ~np.isnan(v_max))
 
 
 def _resolve(ids: list[str], arrays: tuple[np.ndarray, ...]) -> list[EncounterResult]:
@@ -237,29 +195,12 @@ def process_lines(lines: Iterable[bytes]) -> tuple[list, int]:
         if type(item) is error_type:
             items.append(item)
         else:
-            add(item, line, len(items))
+            add(item, len(items))
             items.append(None)
     errors = len(items) - len(chunk.ids)
     if chunk.ids:
-        arrays = chunk.arrays()
-        ok = _finite_rows(arrays)
-        ids, where = chunk.ids, chunk.where
-        if not ok.all():
-            # Guard only (msgspec's JSON decoder rejects out-of-range numbers):
-            # the canonical decoder names the non-finite field.
-            for k in np.flatnonzero(~ok).tolist():
-                item = _slow(chunk.lines[k])
-                if type(item) is not error_type:
-                    item = error_type(id=item.id, error="invalid encounter: non-finite number")
-                items[where[k]] = item
-                errors += 1
-            keep = np.flatnonzero(ok)
-            ids = [ids[k] for k in keep.tolist()]
-            where = [where[k] for k in keep.tolist()]
-            arrays = tuple(np.ascontiguousarray(a[keep]) for a in arrays)
-        if ids:
-            for pos, result in zip(where, _resolve(ids, arrays)):
-                items[pos] = result
+        for pos, result in zip(chunk.where, _resolve(chunk.ids, chunk.arrays())):
+            items[pos] = result
     return items, errors
 
 

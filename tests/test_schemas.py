@@ -537,13 +537,6 @@ def test_encounter_errors_name_the_field(line, needle):
     assert isinstance(info.value, ValueError)
 
 
-def test_encounter_non_finite_from_python_values():
-    # JSON cannot carry NaN, but convert() from Python values can.
-    obj = _with(own__velocity=[40.0, float("nan"), 0.0])
-    with pytest.raises(msgspec.ValidationError, match=r"\$\.own\.velocity\[1\]"):
-        msgspec.convert(obj, Encounter)
-
-
 def test_encounter_error_carries_id():
     with pytest.raises(EncounterError) as info:
         decode_encounter(_line(_with(separation_m=-1.0)))

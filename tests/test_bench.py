@@ -1,0 +1,49 @@
+"""``aca bench core``: the report's shape and the baseline's correctness (no timing thresholds)."""
+
+import json
+import math
+
+import numpy as np
+
+from services.bench import bench_core, make_mix, numpy_detect
+from services.kernels.geometry import detect
+
+
+def positive_finite(x):
+    return isinstance(x, float) and math.isfinite(x) and x > 0.0
+
+
+def test_bench_core_quick_reports_positive_finite_figures():
+    report = bench_core(quick=True)
+    json.dumps(report)  # JSON-ready for the CLI
+    sizes = ["1", "1000", "100000"]
+    for key in ("detect_pairs_per_s", "resolve_pairs_per_s"):
+        assert list(report[key]) == sizes
+        assert all(positive_finite(v) for v in report[key].values()), report[key]
+    for key in ("single_pair_us", "single_detect_us", "numpy_detect_pairs_per_s", "speedup_vs_numpy"):
+        assert positive_finite(report[key]), (key, report[key])
+    assert report["quick"] is True
+    assert set(report["targets_met"]) == set(report["targets"])
+    assert all(isinstance(v, bool) for v in report["targets_met"].values())
+    m = report["machine"]
+    assert m["cpu"] and m["python"] and m["numpy"] and m["numba"]
+    assert isinstance(m["cores"], int) and m["cores"] >= 1
+    assert 0.35 < report["mix"]["conflict_fraction"] < 0.65  # "about half in conflict"
+
+
+def test_mix_is_seeded_and_half_in_conflict():
+    a, b = make_mix(20_000), make_mix(20_000)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    conflict = detect(*a, 150.0, 60.0).conflict
+    assert 0.4 < conflict.mean() < 0.6
+
+
+def test_numpy_baseline_agrees_with_the_kernel():
+    p_o, v_o, p_i, v_i = make_mix(20_000, seed=3)
+    v_i[:5] = v_o[:5]  # zero relative speed rows
+    det = detect(p_o, v_o, p_i, v_i, 150.0, 60.0)
+    conflict, t_cpa, d_cpa = numpy_detect(p_o, v_o, p_i, v_i, 150.0, 60.0)
+    np.testing.assert_allclose(t_cpa, det.t_cpa_s, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(d_cpa, det.d_cpa_m, rtol=1e-9, atol=1e-6)
+    np.testing.assert_array_equal(conflict, det.conflict)

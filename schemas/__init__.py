@@ -1,124 +1,15 @@
 """Floor 1 of uav-aca: message Structs, the key-expression registry, config
 and encounter inputs, and Foxglove-safe JSON Schemas.
 
-Imports only msgspec and the standard library.
+Imports only msgspec and the standard library. Each submodule declares its
+public names in its own ``__all__``; this package re-exports them all.
 """
 
-from schemas.encounter import (
-    Encounter,
-    EncounterError,
-    KinematicState,
-    decode_encounter,
-    encounter_id,
-)
-from schemas.jsonschema import (
-    INPUT_TYPES,
-    check_foxglove_schema,
-    foxglove_schema,
-    write_schemas,
-)
-from schemas.messages import (
-    ANGLE_SENSORS,
-    COMMAND_MODES,
-    MESSAGE_TYPES,
-    SENSORS,
-    THREAT_CLEAR,
-    THREAT_CONFLICT,
-    THREAT_EMERGENCY,
-    THREAT_PROXIMATE,
-    TRACK_STATUSES,
-    Assessment,
-    AvoidanceCommand,
-    ConflictAssessment,
-    Detection,
-    Detections,
-    Header,
-    Track,
-    Tracks,
-    VehicleState,
-)
-from schemas.scenario import (
-    Cylinder,
-    GuidanceConfig,
-    ReserveDesign,
-    Scenario,
-    ScenarioError,
-    Separation,
-    Sphere,
-    VehicleLimits,
-    VehicleSpec,
-    Volume,
-    check_finite,
-    load_scenario,
-)
-from schemas.topics import (
-    DEFAULT_NAMESPACE,
-    TOPICS,
-    KeyParts,
-    Topic,
-    all_keys,
-    get_topic,
-    key,
-    parse_key,
-    split_key,
-    validate_chunk,
-    wildcard,
-)
+from schemas import encounter, jsonschema, messages, scenario, topics
+from schemas.encounter import *  # noqa: F401,F403
+from schemas.jsonschema import *  # noqa: F401,F403
+from schemas.messages import *  # noqa: F401,F403
+from schemas.scenario import *  # noqa: F401,F403
+from schemas.topics import *  # noqa: F401,F403
 
-__all__ = [
-    # messages
-    "ANGLE_SENSORS",
-    "COMMAND_MODES",
-    "MESSAGE_TYPES",
-    "SENSORS",
-    "THREAT_CLEAR",
-    "THREAT_CONFLICT",
-    "THREAT_EMERGENCY",
-    "THREAT_PROXIMATE",
-    "TRACK_STATUSES",
-    "Assessment",
-    "AvoidanceCommand",
-    "ConflictAssessment",
-    "Detection",
-    "Detections",
-    "Header",
-    "Track",
-    "Tracks",
-    "VehicleState",
-    # topics
-    "DEFAULT_NAMESPACE",
-    "TOPICS",
-    "KeyParts",
-    "Topic",
-    "all_keys",
-    "get_topic",
-    "key",
-    "parse_key",
-    "split_key",
-    "validate_chunk",
-    "wildcard",
-    # scenario
-    "Cylinder",
-    "GuidanceConfig",
-    "ReserveDesign",
-    "Scenario",
-    "ScenarioError",
-    "Separation",
-    "Sphere",
-    "VehicleLimits",
-    "VehicleSpec",
-    "Volume",
-    "check_finite",
-    "load_scenario",
-    # encounter
-    "Encounter",
-    "EncounterError",
-    "KinematicState",
-    "decode_encounter",
-    "encounter_id",
-    # JSON Schema
-    "INPUT_TYPES",
-    "check_foxglove_schema",
-    "foxglove_schema",
-    "write_schemas",
-]
+__all__ = [*messages.__all__, *topics.__all__, *scenario.__all__, *encounter.__all__, *jsonschema.__all__]

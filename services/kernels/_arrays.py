@@ -48,6 +48,16 @@ def params(n: int, **named) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
+def clip(x, lo, hi):
+    """``x`` limited to ``[lo, hi]``, for scalars inside njit row code."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True, inline="always")
 def stride(a):
     """0 for parameters shared by every row (one row), 1 for per-row parameters."""
     return 1 if a.shape[0] > 1 else 0

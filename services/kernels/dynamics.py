@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ._arrays import check_limits, limits, params, row_values, same_rows, stride, vectors
+from ._arrays import check_limits, clip, limits, params, row_values, same_rows, stride, vectors
 from .angles import velocity_from_row, wrap_pi_row
 from .guidance import G
 
@@ -41,15 +41,6 @@ class PointMassState(NamedTuple):
     heading_rad: np.ndarray      # (N,) clockwise from north, (−π, π]
     flight_path_rad: np.ndarray  # (N,)
     roll_rad: np.ndarray         # (N,) positive = right wing down
-
-
-@njit(cache=True)
-def _clip(x, lo, hi):
-    if x < lo:
-        return lo
-    if x > hi:
-        return hi
-    return x
 
 
 @njit(cache=True)
@@ -74,11 +65,11 @@ def point_mass_row(px, py, pz, speed, heading, gamma, roll, roll_cmd, q_cmd,
                    speed_min, speed_max, min_turn_speed):
     """One row of ``point_mass_step``. Returns (px, py, pz, speed, heading,
     gamma, roll) after ``dt``."""
-    phi_c = _clip(roll_cmd, -roll_max, roll_max)
+    phi_c = clip(roll_cmd, -roll_max, roll_max)
     roll_n = roll + _lag_gain(dt, roll_tau) * (phi_c - roll)
-    v_c = _clip(speed_cmd, speed_min, speed_max)
+    v_c = clip(speed_cmd, speed_min, speed_max)
     speed_n = speed + _lag_gain(dt, speed_tau) * (v_c - speed)
-    gamma_n = _clip(gamma + q_cmd * dt, -gamma_max, gamma_max)
+    gamma_n = clip(gamma + q_cmd * dt, -gamma_max, gamma_max)
 
     rate0 = _turn_rate(roll, speed, gamma, min_turn_speed)
     rate1 = _turn_rate(roll_n, speed_n, gamma_n, min_turn_speed)

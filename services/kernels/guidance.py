@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ._arrays import check_limits, limits, params, row_values, same_rows, stride, vectors
+from ._arrays import check_limits, clip, limits, params, row_values, same_rows, stride, vectors
 from .angles import heading_flight_path_row, wrap_pi_row
 
 __all__ = ["G", "GuidanceCommands", "guidance_commands", "guidance_row"]
@@ -53,15 +53,6 @@ class GuidanceCommands(NamedTuple):
     roll_cmd_rad: np.ndarray          # (N,)
     pitch_rate_cmd_radps: np.ndarray  # (N,)
     speed_cmd_mps: np.ndarray         # (N,)
-
-
-@njit(cache=True)
-def _clip(x, lo, hi):
-    if x < lo:
-        return lo
-    if x > hi:
-        return hi
-    return x
 
 
 @njit(cache=True, inline="always")
@@ -91,17 +82,17 @@ def guidance_row(ve, vn, vu, ce, cn, cu, prev_roll, dt, tau, roll_max,
     else:
         e = wrap_pi_row(psi_c - psi)
     e = _dead_zone(e, heading_db)
-    target = _clip(math.atan2(vh * e, G * tau), -roll_max, roll_max)
-    prev = _clip(prev_roll, -roll_max, roll_max)
+    target = clip(math.atan2(vh * e, G * tau), -roll_max, roll_max)
+    prev = clip(prev_roll, -roll_max, roll_max)
     step = roll_rate_max * dt
     # prev + (target - prev) can round one ulp past the limit: clip the sum too.
-    roll_cmd = _clip(prev + _clip(target - prev, -step, step), -roll_max, roll_max)
+    roll_cmd = clip(prev + clip(target - prev, -step, step), -roll_max, roll_max)
 
     # --- pitch rate (Table 2) ---
     if speed_c == 0.0:
         q_cmd = 0.0
     else:
-        q_cmd = _clip(_dead_zone(gamma_c - gamma, path_db) / tau, -q_max, q_max)
+        q_cmd = clip(_dead_zone(gamma_c - gamma, path_db) / tau, -q_max, q_max)
     return roll_cmd, q_cmd, speed_c
 
 

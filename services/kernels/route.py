@@ -60,6 +60,17 @@ class RouteGuidance(NamedTuple):
     cross_track_m: np.ndarray  # (N,)
 
 
+@njit(cache=True, inline="always")
+def _along(v_out, i, dx, dy, dz, speed, fx, fy, fz):
+    """Row i of ``v_out`` = ``speed`` along (dx, dy, dz), or (fx, fy, fz) when that is zero."""
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if d > 0.0:
+        k = speed / d
+        v_out[i, 0], v_out[i, 1], v_out[i, 2] = k * dx, k * dy, k * dz
+    else:
+        v_out[i, 0], v_out[i, 1], v_out[i, 2] = fx, fy, fz
+
+
 @njit(cache=True)
 def _route_row(i, position, velocity, waypoints, n_wp, wp_index, leg_start,
                cruise, lookahead, acceptance, min_leg, v_out, idx_out, ls_out,
@@ -111,19 +122,7 @@ def _route_row(i, position, velocity, waypoints, n_wp, wp_index, leg_start,
 
     if idx >= n:
         # --- no route left: hold the velocity direction at cruise speed ---
-        vx = velocity[i, 0]
-        vy = velocity[i, 1]
-        vz = velocity[i, 2]
-        sp = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if sp > 0.0:
-            k = cruise / sp
-            v_out[i, 0] = k * vx
-            v_out[i, 1] = k * vy
-            v_out[i, 2] = k * vz
-        else:
-            v_out[i, 0] = 0.0
-            v_out[i, 1] = 0.0
-            v_out[i, 2] = 0.0
+        _along(v_out, i, velocity[i, 0], velocity[i, 1], velocity[i, 2], cruise, 0.0, 0.0, 0.0)
         xt_out[i] = 0.0
         return
 
@@ -145,19 +144,8 @@ def _route_row(i, position, velocity, waypoints, n_wp, wp_index, leg_start,
     c = s + lookahead
     if c > length:
         c = length
-    dx = sx + c * ux - px
-    dy = sy + c * uy - py
-    dz = sz + c * uz - pz
-    d = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if d > 0.0:
-        k = cruise / d
-        v_out[i, 0] = k * dx
-        v_out[i, 1] = k * dy
-        v_out[i, 2] = k * dz
-    else:
-        v_out[i, 0] = cruise * ux
-        v_out[i, 1] = cruise * uy
-        v_out[i, 2] = cruise * uz
+    _along(v_out, i, sx + c * ux - px, sy + c * uy - py, sz + c * uz - pz, cruise,
+           cruise * ux, cruise * uy, cruise * uz)
 
 
 @njit(cache=True)

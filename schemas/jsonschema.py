@@ -16,7 +16,7 @@ from typing import Any
 import msgspec
 
 from schemas.encounter import Encounter
-from schemas.messages import MESSAGE_TYPES
+from schemas.topics import RECORDED_TYPES
 from schemas.scenario import Scenario
 
 __all__ = [
@@ -152,7 +152,7 @@ def write_schemas(directory: str | pathlib.Path) -> list[pathlib.Path]:
     out_dir = pathlib.Path(directory)
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[pathlib.Path] = []
-    for tp in MESSAGE_TYPES:
+    for tp in RECORDED_TYPES:
         schema = foxglove_schema(tp)
         violations = check_foxglove_schema(schema)
         if violations:

@@ -153,11 +153,37 @@ class Detection(Struct, frozen=True, kw_only=True):
 
 
 class Detections(Struct, frozen=True, kw_only=True):
-    """All detections of one observer's sensors in one sensor frame."""
+    """All detections of one observer's sensors in one sensor frame.
+
+    Published every tick so that downstream lockstep never stalls: ``scan``
+    is False on ticks without a sensor scan, and the message then carries no
+    detections. ``observer_position``/``observer_velocity`` are the
+    observer's own state at the scan (absolute ENU), the origin of the polar
+    measurements; absent when the observer's own state was unavailable.
+    """
 
     header: Header
     vehicle: Annotated[str, Meta(description="The observer's vehicle id.")]
     detections: list[Detection]
+    observer_position: Annotated[
+        list[float],
+        Meta(
+            min_length=3,
+            max_length=3,
+            description="Observer position at the scan [x east, y north, z up] in m (ENU).",
+        ),
+    ] | UnsetType = UNSET
+    observer_velocity: Annotated[
+        list[float],
+        Meta(
+            min_length=3,
+            max_length=3,
+            description="Observer velocity at the scan [v east, v north, v up] in m/s (ENU).",
+        ),
+    ] | UnsetType = UNSET
+    scan: Annotated[
+        bool, Meta(description="False on ticks without a sensor scan (then no detections).")
+    ] = True
 
 
 class Track(Struct, frozen=True, kw_only=True):

@@ -20,11 +20,15 @@ from msgspec import Meta, Struct
 from schemas.topics import validate_chunk
 
 __all__ = [
+    "Adsb",
     "Cylinder",
     "GuidanceConfig",
+    "Perfect",
+    "Radar",
     "ReserveDesign",
     "Scenario",
     "ScenarioError",
+    "SensorModel",
     "Separation",
     "Sphere",
     "VehicleLimits",
@@ -194,6 +198,84 @@ class GuidanceConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     ] = 5.0
 
 
+class Perfect(Struct, frozen=True, forbid_unknown_fields=True, tag="perfect", tag_field="kind"):
+    """Perfect perception: every other vehicle's exact position and velocity, every tick, with its id."""
+
+
+class Radar(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="radar", tag_field="kind"):
+    """Forward-looking radar: noisy range/azimuth/elevation, anonymous (no target id).
+
+    A true target is detectable when within ``max_range_m``, within
+    ``fov_azimuth_deg`` either side of the own heading and within
+    ``fov_elevation_deg`` above/below the local horizontal (the field of view
+    is ENU-referenced, not body-fixed); it is then detected with probability
+    ``p_detect`` and measured with independent Gaussian errors. Each scan adds
+    a Poisson number (mean ``false_alarms_per_scan``) of false alarms
+    uniformly distributed in the volume of the field of view out to
+    ``max_range_m``.
+
+    Scan timing, exactly, in integer nanoseconds: with ``P = round(period_s *
+    1e9)`` and the tick step ``dt_ns``, the tick stamped ``t`` scans iff a
+    multiple of ``P`` lies in ``(t - dt_ns, t]`` (the scenario time crossed a
+    multiple of the period during the last step; t = 0 scans). A period
+    shorter than the step scans every tick.
+
+    The defaults are plausible for a small airborne detect-and-avoid radar
+    (km-class detection range against light aircraft, a few tenths of a
+    degree angular accuracy, 10 Hz update, a wide forward field of view); they
+    are illustrative, not the data sheet of a particular product.
+    """
+
+    range_std_m: Annotated[float, Meta(ge=0, description="Range noise sigma, m.")] = 15.0
+    azimuth_std_deg: Annotated[float, Meta(ge=0, description="Azimuth noise sigma, deg.")] = 0.3
+    elevation_std_deg: Annotated[
+        float, Meta(ge=0, description="Elevation noise sigma, deg.")
+    ] = 0.3
+    fov_azimuth_deg: Annotated[
+        float,
+        Meta(gt=0, le=180, description="Field of view half-angle either side of the own heading, deg."),
+    ] = 110.0
+    fov_elevation_deg: Annotated[
+        float,
+        Meta(gt=0, le=90, description="Field of view half-angle above/below the local horizontal, deg."),
+    ] = 30.0
+    max_range_m: Annotated[float, Meta(gt=0, description="Maximum detection range, m.")] = 8000.0
+    p_detect: Annotated[
+        float, Meta(ge=0, le=1, description="Probability of detecting a target in the field of view.")
+    ] = 0.95
+    false_alarms_per_scan: Annotated[
+        float, Meta(ge=0, le=1000, description="Mean (Poisson) number of false alarms per scan.")
+    ] = 0.05
+    period_s: Annotated[float, Meta(gt=0, description="Scan period, s.")] = 0.1
+
+
+class Adsb(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="adsb", tag_field="kind"):
+    """ADS-B In: the broadcast position and velocity of every vehicle within range, with its id.
+
+    Every vehicle within ``max_range_m`` (3D distance) is reported at each
+    report tick (same integer-nanosecond timing rule as :class:`Radar`) with
+    independent Gaussian errors of ``position_std_m`` and
+    ``velocity_std_mps`` per ENU axis. The defaults are plausible for ADS-B
+    In on a small UAV: about NACp 9 / NACv 3 accuracy (95 % horizontal
+    position error below 30 m, velocity error near 1 m/s), state vectors at
+    1 Hz (airborne position squitters are broadcast twice a second) and a
+    20 km reception range of a low-power 1090ES receiver.
+    """
+
+    position_std_m: Annotated[
+        float, Meta(ge=0, description="Position noise sigma per axis, m.")
+    ] = 10.0
+    velocity_std_mps: Annotated[
+        float, Meta(ge=0, description="Velocity noise sigma per axis, m/s.")
+    ] = 0.5
+    period_s: Annotated[float, Meta(gt=0, description="Report period, s.")] = 1.0
+    max_range_m: Annotated[float, Meta(gt=0, description="Reception range, m.")] = 20000.0
+
+
+SensorModel = Perfect | Radar | Adsb
+"""The perception sensor union, tagged by ``kind`` ("perfect" | "radar" | "adsb")."""
+
+
 class Scenario(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A complete simulation run: timing, separation, vehicles and tuning."""
 
@@ -206,6 +288,7 @@ class Scenario(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     limits: VehicleLimits = VehicleLimits()
     reserve: ReserveDesign = ReserveDesign()
     guidance: GuidanceConfig = GuidanceConfig()
+    sensors: SensorModel = Perfect()
 
     def __post_init__(self) -> None:
         check_finite(self)

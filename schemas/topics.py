@@ -6,10 +6,8 @@ Every key is ``<namespace>/<vehicle>/<suffix>[/<part>...]``:
   (``"aca/run7"``) so that concurrent runs do not hear each other;
 * ``vehicle`` is the vehicle id, exactly one chunk;
 * ``suffix`` is fixed per topic (``"truth/state"``);
-* trailing ``parts`` are named variable chunks a topic may declare (e.g. a
-  health topic ``health/<service>`` declares ``parts=("service",)``). No
-  registered topic uses parts yet; :func:`key`, :func:`split_key` and
-  :func:`wildcard` already handle them.
+* trailing ``parts`` are named variable chunks a topic may declare: the
+  health topic ``health/<service>`` declares ``parts=("service",)``.
 
 Services never format keys themselves: they call :func:`key`,
 :func:`wildcard` or :func:`all_keys` and decode with :attr:`Topic.type`.
@@ -21,6 +19,7 @@ from typing import Mapping, NamedTuple
 
 from msgspec import Struct
 
+from schemas.health import Health
 from schemas.messages import (
     AvoidanceCommand,
     ConflictAssessment,
@@ -31,6 +30,7 @@ from schemas.messages import (
 
 __all__ = [
     "DEFAULT_NAMESPACE",
+    "RECORDED_TYPES",
     "TOPICS",
     "KeyParts",
     "Topic",
@@ -133,10 +133,14 @@ TOPICS: Mapping[str, Topic] = MappingProxyType(
             Topic("tracks", "estimation/tracks", Tracks),
             Topic("assessment", "conflict/assessment", ConflictAssessment),
             Topic("command", "avoidance/command", AvoidanceCommand),
+            Topic("health", "health", Health, parts=("service",)),
         )
     }
 )
 """Registry name -> :class:`Topic`."""
+
+RECORDED_TYPES: tuple[type[Struct], ...] = tuple(t.type for t in TOPICS.values())
+"""Every type that crosses the bus, one per topic: what the recorder writes."""
 
 
 class KeyParts(NamedTuple):

@@ -1,72 +1,73 @@
-"""`aca simulate`: the closed loop flown in-process, message for message.
+"""`aca simulate`: the whole service graph in one process, on the memory bus.
 
-Each tick the sim publishes every truth state; for each equipped vehicle the
-other vehicles' truths stand in for perception and estimation (perfect
-tracks, zero covariance), the conflict step assesses them and the avoidance
-step commands; the sim answers the commands at the next tick. The same pure
-steps run as separate processes over Zenoh in the distributed stack.
+The same cores as the distributed stack (sim, perception, estimation,
+conflict, avoidance per equipped vehicle), the same encoded bytes between
+them, delivered in publication order; the run is over when the sim has
+published its last tick. What a :class:`Flight` keeps is what ``aca up``
+collects from Zenoh, so both write the same report.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Track, Tracks, VehicleState
-from services.avoidance import step as avoidance
-from services.conflict import step as conflict
-from services.sim import step as sim
+import msgspec
 
-ZERO_COVARIANCE = [0.0] * 36
+from schemas import TOPICS, AvoidanceCommand, ConflictAssessment, Scenario, VehicleState, split_key, wildcard
+from services.graph import instances, make_core
+from services.runtime.bus import MemoryBus
+from services.runtime.node import Node
 
-
-def truth_tracks(own: VehicleState, truths: list[VehicleState]) -> Tracks:
-    """Perfect perception: every other vehicle as a confirmed track of zero covariance."""
-    return Tracks(
-        header=Header(stamp_ns=own.header.stamp_ns, seq=own.header.seq, source="truth"),
-        vehicle=own.vehicle,
-        tracks=[
-            Track(track_id=t.vehicle, status="confirmed", position=t.position, velocity=t.velocity,
-                  covariance=ZERO_COVARIANCE)
-            for t in truths if t.vehicle != own.vehicle
-        ],
-    )
+NAMESPACE = "aca"
 
 
 @dataclass
 class Flight:
-    """Every message of a run, in publication order per kind."""
+    """The messages of a run that the report reads, in arrival order."""
 
     scenario: Scenario
     truths: list[VehicleState] = field(default_factory=list)
     assessments: list[ConflictAssessment] = field(default_factory=list)
     commands: list[AvoidanceCommand] = field(default_factory=list)
 
+    def final_stamp_ns(self) -> int:
+        return round(self.scenario.duration_s / self.scenario.dt_s) * round(self.scenario.dt_s * 1e9)
+
+    def complete(self) -> bool:
+        """Every vehicle's truth of the last tick has arrived."""
+        last = self.final_stamp_ns()
+        return sum(t.header.stamp_ns == last for t in self.truths) == len(self.scenario.vehicles)
+
+    def consumed_commands(self) -> list[AvoidanceCommand]:
+        """The commands the sim flew: those of every tick but the last."""
+        last = self.final_stamp_ns()
+        return [c for c in self.commands if c.header.stamp_ns < last]
+
+
+class Collector:
+    """Subscribes to truths, assessments and commands of a namespace and decodes them into a Flight."""
+
+    KINDS = {"truth": "truths", "assessment": "assessments", "command": "commands"}
+
+    def __init__(self, flight: Flight, bus, namespace: str):
+        self.flight = flight
+        self.namespace = namespace
+        self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in self.KINDS}
+        for topic in self.KINDS:
+            bus.subscribe(wildcard(topic, namespace), self.handle)
+
+    def handle(self, k: str, payload: bytes) -> None:
+        topic = split_key(k, self.namespace).topic.name
+        getattr(self.flight, self.KINDS[topic]).append(self._decoders[topic].decode(payload))
+
 
 def fly(scenario: Scenario) -> Flight:
-    """Fly ``scenario`` to its end; deterministic: the same scenario gives the same messages."""
-    sim_cfg = sim.SimConfig.from_scenario(scenario)
-    conflict_cfg = conflict.ConflictConfig.from_scenario(scenario)
-    equipped = [v.id for v in scenario.vehicles if v.equipped]
-    avoid_cfg = {vid: avoidance.AvoidanceConfig.from_scenario(scenario, vid) for vid in equipped}
-    avoid_state = {vid: avoidance.AvoidanceState() for vid in equipped}
-    conflict_state = {vid: conflict.ConflictState() for vid in equipped}
-
+    """Fly ``scenario`` to its end; the same scenario always gives the same messages."""
+    bus = MemoryBus()
     flight = Flight(scenario)
-    state, truths = sim.init(scenario, sim_cfg)
-    ticks = round(scenario.duration_s / scenario.dt_s)
-    for tick in range(ticks + 1):
-        flight.truths.extend(truths)
-        if tick == ticks:
-            break
-        by_id = {t.vehicle: t for t in truths}
-        commands = {}
-        for vid in equipped:
-            own = by_id[vid]
-            tracks = truth_tracks(own, truths)
-            conflict_state[vid], assessment = conflict.step(conflict_state[vid], own, tracks, conflict_cfg)
-            avoid_state[vid], command = avoidance.step(avoid_state[vid], own, tracks, assessment, avoid_cfg[vid])
-            flight.assessments.append(assessment)
-            flight.commands.append(command)
-            commands[vid] = command
-        state, truths = sim.step(state, commands, sim_cfg)
+    Collector(flight, bus, NAMESPACE)
+    nodes = [Node(make_core(service, scenario, vehicle), bus, NAMESPACE) for service, vehicle in instances(scenario)]
+    nodes[0].start()  # the sim: the whole lockstep run unrolls from its first tick
+    if not flight.complete():
+        raise RuntimeError(f"{scenario.name}: the run stalled before its last tick")
     return flight

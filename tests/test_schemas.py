@@ -9,7 +9,9 @@ import pytest
 
 from schemas import (
     INPUT_TYPES,
-    MESSAGE_TYPES,
+    RECORDED_TYPES,
+    Health,
+    RejectCount,
     TOPICS,
     Assessment,
     AvoidanceCommand,
@@ -133,12 +135,24 @@ EXAMPLES = {
         deviation_mps=8.1,
         threat_track_id="t1",
     ),
+    Health: Health(
+        header=Header(stamp_ns=5, seq=9, source="avoidance"),
+        service="avoidance",
+        vehicle="uav2",
+        inputs=30,
+        outputs=10,
+        rejects=2,
+        rejects_by_reason=[RejectCount(reason="decode tracks: Expected `array`", count=2)],
+        step_p50_us=80.0,
+        step_p99_us=250.0,
+        wall_ns=1_700_000_000_000_000_000,
+    ),
 }
 
 
 def test_examples_cover_all_message_types():
-    assert set(EXAMPLES) == set(MESSAGE_TYPES)
-    assert len(MESSAGE_TYPES) == 5
+    assert set(EXAMPLES) == set(RECORDED_TYPES)
+    assert len(RECORDED_TYPES) == 6
 
 
 # --------------------------------------------------------------------------
@@ -179,7 +193,7 @@ def _check_type(t, path, problems):
         problems.append(f"{path}: {type(t).__name__} not allowed in messages")
 
 
-@pytest.mark.parametrize("tp", MESSAGE_TYPES, ids=lambda t: t.__name__)
+@pytest.mark.parametrize("tp", RECORDED_TYPES, ids=lambda t: t.__name__)
 def test_message_types_use_only_foxglove_safe_constructs(tp):
     problems: list[str] = []
     _check_type(mi.type_info(tp), tp.__name__, problems)
@@ -197,7 +211,7 @@ def test_vehicle_state_field_names():
 # --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("tp", MESSAGE_TYPES, ids=lambda t: t.__name__)
+@pytest.mark.parametrize("tp", RECORDED_TYPES, ids=lambda t: t.__name__)
 def test_foxglove_schema_is_clean(tp):
     schema = foxglove_schema(tp)
     assert check_foxglove_schema(schema) == []
@@ -288,12 +302,12 @@ def test_write_schemas(tmp_path):
     out = tmp_path / "schemas"
     paths = write_schemas(out)
     names = sorted(p.name for p in paths)
-    expected = sorted(f"{t.__name__}.json" for t in (*MESSAGE_TYPES, *INPUT_TYPES))
+    expected = sorted(f"{t.__name__}.json" for t in (*RECORDED_TYPES, *INPUT_TYPES))
     assert names == expected
     for p in paths:
         assert p.parent == out and p.exists()
         schema = json.loads(p.read_text())
-        if p.stem in {t.__name__ for t in MESSAGE_TYPES}:
+        if p.stem in {t.__name__ for t in RECORDED_TYPES}:
             assert check_foxglove_schema(schema) == []
         else:
             assert "$defs" in schema  # plain msgspec output
@@ -304,7 +318,7 @@ def test_write_schemas(tmp_path):
 # --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("tp", MESSAGE_TYPES, ids=lambda t: t.__name__)
+@pytest.mark.parametrize("tp", RECORDED_TYPES, ids=lambda t: t.__name__)
 def test_round_trip_json(tp):
     msg = EXAMPLES[tp]
     data = msgspec.json.encode(msg)
@@ -577,8 +591,9 @@ EXPECTED_KEYS = {
 
 
 def test_registry_contents():
-    assert set(TOPICS) == set(EXPECTED_KEYS)
-    assert {t.type for t in TOPICS.values()} == set(MESSAGE_TYPES)
+    assert set(TOPICS) == set(EXPECTED_KEYS) | {"health"}
+    assert {t.type for t in TOPICS.values()} == set(RECORDED_TYPES)
+    assert TOPICS["health"].key("uav1", service="avoidance") == "aca/uav1/health/avoidance"
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED_KEYS))

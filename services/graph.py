@@ -1,0 +1,154 @@
+"""The service graph, declared once: which service consumes and produces which key.
+
+Every service instance is a :class:`Core`: its input slots (topic, vehicle),
+its output topics, and a pure step over the messages of one stamp. The
+launcher starts one process per core, the in-process run puts every core on
+one memory bus, and the recorder and replay read the same declarations.
+
+Per equipped vehicle V (``own`` = V, ``all`` = every vehicle)::
+
+    truth[all]                   -> perception[V] -> detections[V]
+    detections[V]                -> estimation[V] -> tracks[V]
+    truth[V], tracks[V]          -> conflict[V]   -> assessment[V]
+    truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V]
+    command[every equipped]      -> sim           -> truth[all] (next tick)
+
+Each stage keeps the stamp of its inputs, so a node fires when it holds one
+message of every slot for the same stamp (see :mod:`services.runtime.node`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from schemas import Scenario
+from services.avoidance import step as avoidance
+from services.conflict import step as conflict
+from services.estimation import step as estimation
+from services.perception import step as perception
+from services.sim import step as sim
+
+WORLD = "world"
+"""The vehicle chunk of services that belong to no vehicle (the sim)."""
+
+PER_VEHICLE = ("perception", "estimation", "conflict", "avoidance")
+SERVICES = ("sim", *PER_VEHICLE)
+
+
+@dataclass(frozen=True, order=True)
+class Slot:
+    """One input or output stream: a registry topic name and the vehicle it is about."""
+
+    topic: str
+    vehicle: str
+
+
+Outputs = list[tuple[Slot, Any]]
+
+
+@dataclass
+class Core:
+    """A pure service instance: ``step(state, {slot: msg}) -> (state, [(slot, msg)])``.
+
+    ``start`` (sources only) gives the first outputs; ``done(state)`` tells a
+    source it has produced its last message.
+    """
+
+    service: str
+    vehicle: str
+    inputs: tuple[Slot, ...]
+    outputs: tuple[str, ...]
+    state: Any
+    step: Callable[[Any, dict[Slot, Any]], tuple[Any, Outputs]]
+    start: Callable[[Any], tuple[Any, Outputs]] | None = None
+    done: Callable[[Any], bool] = field(default=lambda state: False)
+
+
+def equipped(scenario: Scenario) -> list[str]:
+    return [v.id for v in scenario.vehicles if v.equipped]
+
+
+def instances(scenario: Scenario) -> list[tuple[str, str]]:
+    """Every (service, vehicle) to run for ``scenario``: the sim, then four per equipped vehicle."""
+    if any(v.id == WORLD for v in scenario.vehicles):
+        raise ValueError(f"vehicle id {WORLD!r} is reserved for the sim")
+    return [("sim", WORLD)] + [(s, v) for v in equipped(scenario) for s in PER_VEHICLE]
+
+
+def _sim(scenario: Scenario) -> Core:
+    cfg = sim.SimConfig.from_scenario(scenario)
+    ticks = round(scenario.duration_s / scenario.dt_s)
+
+    def emit(state, truths):
+        return state, [(Slot("truth", t.vehicle), t) for t in truths]
+
+    def start(_):
+        return emit(*sim.init(scenario, cfg))
+
+    def step(state, inputs):
+        commands = {slot.vehicle: msg for slot, msg in inputs.items()}
+        return emit(*sim.step(state, commands, cfg))
+
+    return Core("sim", WORLD, tuple(Slot("command", v) for v in equipped(scenario)), ("truth",),
+                None, step, start, done=lambda state: state is not None and state.tick >= ticks)
+
+
+def _perception(scenario: Scenario, vehicle: str) -> Core:
+    cfg = perception.PerceptionConfig.from_scenario(scenario, vehicle)
+    ids = [v.id for v in scenario.vehicles]
+
+    def step(state, inputs):
+        state, out = perception.step(state, [inputs[Slot("truth", v)] for v in ids], cfg)
+        return state, [(Slot("detections", vehicle), out)]
+
+    return Core("perception", vehicle, tuple(Slot("truth", v) for v in ids), ("detections",),
+                perception.PerceptionState(), step)
+
+
+def _estimation(scenario: Scenario, vehicle: str) -> Core:
+    cfg = estimation.EstimationConfig.from_scenario(scenario, vehicle)
+
+    def step(state, inputs):
+        state, out = estimation.step(state, inputs[Slot("detections", vehicle)], cfg)
+        return state, [(Slot("tracks", vehicle), out)]
+
+    return Core("estimation", vehicle, (Slot("detections", vehicle),), ("tracks",),
+                estimation.EstimationState(), step)
+
+
+def _conflict(scenario: Scenario, vehicle: str) -> Core:
+    cfg = conflict.ConflictConfig.from_scenario(scenario)
+
+    def step(state, inputs):
+        state, out = conflict.step(state, inputs[Slot("truth", vehicle)], inputs[Slot("tracks", vehicle)], cfg)
+        return state, [(Slot("assessment", vehicle), out)]
+
+    return Core("conflict", vehicle, (Slot("truth", vehicle), Slot("tracks", vehicle)), ("assessment",),
+                conflict.ConflictState(), step)
+
+
+def _avoidance(scenario: Scenario, vehicle: str) -> Core:
+    cfg = avoidance.AvoidanceConfig.from_scenario(scenario, vehicle)
+    slots = (Slot("truth", vehicle), Slot("tracks", vehicle), Slot("assessment", vehicle))
+
+    def step(state, inputs):
+        state, out = avoidance.step(state, *(inputs[s] for s in slots), cfg)
+        return state, [(Slot("command", vehicle), out)]
+
+    return Core("avoidance", vehicle, slots, ("command",), avoidance.AvoidanceState(), step)
+
+
+_FACTORIES = {"perception": _perception, "estimation": _estimation, "conflict": _conflict,
+              "avoidance": _avoidance}
+
+
+def make_core(service: str, scenario: Scenario, vehicle: str = WORLD) -> Core:
+    """The core of ``service`` for ``vehicle`` (the sim takes no vehicle)."""
+    if service == "sim":
+        return _sim(scenario)
+    if service not in _FACTORIES:
+        raise ValueError(f"unknown service {service!r}; one of {', '.join(SERVICES)}")
+    if vehicle not in equipped(scenario):
+        raise ValueError(f"{service}: vehicle {vehicle!r} is not an equipped vehicle of {scenario.name!r}")
+    return _FACTORIES[service](scenario, vehicle)

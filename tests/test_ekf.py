@@ -1,0 +1,235 @@
+"""EKF kernels: models, Jacobians, predict/update laws, consistency, batching."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.kernels import ekf
+
+RNG_SEED = 20261212
+
+
+def random_spd(rng, n=6, scale=1.0):
+    A = rng.normal(size=(n, n)) * scale
+    return A @ A.T + np.eye(n) * scale * 0.1
+
+
+def polar_truth(p, o):
+    """Independent reference of the polar model (not the kernel's code)."""
+    e, n, u = np.subtract(p, o)
+    return np.array([math.sqrt(e * e + n * n + u * u), math.atan2(e, n), math.atan2(u, math.hypot(e, n))])
+
+
+def test_polar_measurement_values_and_jacobian_match_finite_differences():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(50):
+        o = rng.uniform(-1000, 1000, 3)
+        x = np.concatenate([o + rng.uniform(-5000, 5000, 3), rng.uniform(-60, 60, 3)])
+        z_hat, H = ekf.polar_measurement(x, o)
+        np.testing.assert_allclose(z_hat, polar_truth(x[:3], o), rtol=0, atol=1e-12 * np.abs(z_hat).max())
+        fd = np.zeros((3, 6))
+        h = 1e-3
+        for j in range(6):
+            dx = np.zeros(6)
+            dx[j] = h
+            zp, _ = ekf.polar_measurement(x + dx, o)
+            zm, _ = ekf.polar_measurement(x - dx, o)
+            d = zp - zm
+            d[1] = (d[1] + math.pi) % (2 * math.pi) - math.pi
+            fd[:, j] = d / (2 * h)
+        np.testing.assert_allclose(H, fd, rtol=1e-6, atol=1e-12)
+        assert np.all(H[:, 3:] == 0.0)
+
+
+def test_polar_measurement_conventions_and_singular_geometry():
+    o = np.zeros(3)
+    # due east: azimuth +pi/2 (clockwise from north); straight up: elevation pi/2
+    z, _ = ekf.polar_measurement([100.0, 0, 0, 0, 0, 0], o)
+    assert z[1] == pytest.approx(math.pi / 2) and z[2] == 0.0
+    z, _ = ekf.polar_measurement([-0.0, -100.0, 0, 0, 0, 0], o)
+    assert z[1] == math.pi  # due south is +pi, never -pi
+    z, H = ekf.polar_measurement([0.0, 0.0, 500.0, 0, 0, 0], o)
+    assert z[0] == 500.0 and z[2] == pytest.approx(math.pi / 2)
+    assert np.all(np.isfinite(H))
+    z, H = ekf.polar_measurement(np.zeros(6), o)
+    assert np.all(np.isfinite(z)) and np.all(np.isfinite(H))
+
+
+def test_polar_to_cartesian_inverts_polar_measurement_and_its_jacobian():
+    rng = np.random.default_rng(RNG_SEED + 1)
+    for _ in range(30):
+        o = rng.uniform(-100, 100, 3)
+        z = np.array([rng.uniform(100, 9000), rng.uniform(-3.1, 3.1), rng.uniform(-1.4, 1.4)])
+        p, J = ekf.polar_to_cartesian(z, o)
+        back, H = ekf.polar_measurement(np.concatenate([p, np.zeros(3)]), o)
+        np.testing.assert_allclose(back, z, rtol=1e-12, atol=1e-12)
+        # the two Jacobians are inverse to each other
+        np.testing.assert_allclose(H[:, :3] @ J, np.eye(3), atol=1e-9)
+        fd = np.zeros((3, 3))
+        for j in range(3):
+            dz = np.zeros(3)
+            dz[j] = 1e-6 * (z[0] if j == 0 else 1.0)
+            fd[:, j] = (ekf.polar_to_cartesian(z + dz, o)[0] - ekf.polar_to_cartesian(z - dz, o)[0]) / (2 * dz[j])
+        np.testing.assert_allclose(J, fd, rtol=1e-6, atol=1e-6)
+
+
+def test_cartesian_measurement_selects_position_and_velocity():
+    x = np.arange(6.0)
+    z, H = ekf.cartesian_measurement(x, with_velocity=False)
+    assert z.tolist() == [0.0, 1.0, 2.0] and H.shape == (3, 6) and np.array_equal(H @ x, z)
+    z, H = ekf.cartesian_measurement(x, with_velocity=True)
+    assert np.array_equal(z, x) and np.array_equal(H, np.eye(6))
+
+
+def test_predict_moves_a_cv_state_exactly_and_grows_P_by_Q():
+    x = np.array([1.0, 2.0, 3.0, 4.0, -6.0, 8.0])
+    x1, P1 = ekf.predict(x, np.zeros((6, 6)), 0.5, 2.0)
+    assert x1.tolist() == [3.0, -1.0, 7.0, 4.0, -6.0, 8.0]
+    Q = ekf.cv_process_noise(0.5, 2.0)
+    assert np.array_equal(P1, Q)
+    assert Q[0, 0] == 2.0 * 0.125 / 3 and Q[0, 3] == 2.0 * 0.25 / 2 and Q[3, 3] == 1.0 and Q[0, 1] == 0.0
+    # the discretisation is exact: two half steps equal one full step
+    _, P2 = ekf.predict(x1, P1, 0.5, 2.0)
+    np.testing.assert_allclose(P2, ekf.cv_process_noise(1.0, 2.0), rtol=1e-14, atol=1e-15)
+    # a general P: F P F^T + Q
+    rng = np.random.default_rng(RNG_SEED + 2)
+    P0 = random_spd(rng)
+    F = ekf.cv_transition(0.7)
+    _, P3 = ekf.predict(x, P0, 0.7, 0.3)
+    np.testing.assert_allclose(P3, F @ P0 @ F.T + ekf.cv_process_noise(0.7, 0.3), rtol=1e-13)
+    assert np.array_equal(P3, P3.T)
+    # dt = 0: identity
+    x4, P4 = ekf.predict(x, P0, 0.0, 5.0)
+    assert np.array_equal(x4, x) and np.allclose(P4, P0, rtol=0, atol=0)
+    with pytest.raises(ValueError):
+        ekf.predict(x, P0, -1.0, 1.0)
+
+
+def test_predict_many_equals_one_by_one_exactly():
+    rng = np.random.default_rng(RNG_SEED + 3)
+    n = 9
+    X = rng.normal(size=(n, 6)) * 1000
+    P = np.stack([random_spd(rng, scale=s) for s in rng.uniform(0.1, 100, n)])
+    Xb, Pb = ekf.predict_many(X, P, 0.37, 1.3)
+    for k in range(n):
+        xk, Pk = ekf.predict(X[k], P[k], 0.37, 1.3)
+        assert np.array_equal(xk, Xb[k]) and np.array_equal(Pk, Pb[k])
+    # and a sub-batch gives the same rows
+    Xs, Ps = ekf.predict_many(X[3:5], P[3:5], 0.37, 1.3)
+    assert np.array_equal(Xs, Xb[3:5]) and np.array_equal(Ps, Pb[3:5])
+    Xe, Pe = ekf.predict_many(np.zeros((0, 6)), np.zeros((0, 6, 6)), 1.0, 1.0)
+    assert Xe.shape == (0, 6) and Pe.shape == (0, 6, 6)
+    with pytest.raises(ValueError):
+        ekf.predict_many(X, P[:-1], 1.0, 1.0)
+
+
+def test_update_joseph_form_is_symmetric_psd_and_matches_the_standard_form():
+    rng = np.random.default_rng(RNG_SEED + 4)
+    o = np.zeros(3)
+    x = np.array([3000.0, 4000.0, 500.0, 10.0, -20.0, 0.0])
+    P = random_spd(rng, scale=30.0)
+    z_hat, H = ekf.polar_measurement(x, o)
+    R = np.diag([25.0, 1e-6, 1e-6])
+    z = z_hat + np.array([5.0, 1e-3, -1e-3])
+    x1, P1, nis = ekf.update(x, P, z, z_hat, H, R)
+    assert np.array_equal(P1, P1.T)
+    assert np.linalg.eigvalsh(P1).min() > 0
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    nu = z - z_hat
+    np.testing.assert_allclose(x1, x + K @ nu, rtol=1e-10)
+    np.testing.assert_allclose(P1, (np.eye(6) - K @ H) @ P, rtol=1e-6, atol=1e-8)
+    assert nis == pytest.approx(nu @ np.linalg.inv(S) @ nu, rel=1e-9)
+    assert np.trace(P1) < np.trace(P)
+
+
+def test_azimuth_wrap_across_pi_gives_a_small_innovation():
+    o = np.zeros(3)
+    # target just west of due south: predicted azimuth about -pi + 0.001
+    x = np.array([-3.0, -3000.0, 0.0, 0.0, 0.0, 0.0])
+    P = np.diag([100.0, 100.0, 100.0, 1.0, 1.0, 1.0])
+    z_hat, H = ekf.polar_measurement(x, o)
+    assert z_hat[1] < -math.pi + 0.002
+    z = np.array([z_hat[0], math.pi - 0.001, 0.0])  # measured just east of due south
+    nu, _ = ekf.innovation(P, z, z_hat, H, np.diag([1.0, 1e-6, 1e-6]))
+    assert nu[1] == pytest.approx(-0.002, abs=1e-9)  # not 2 pi - 0.002
+    x1, _, nis = ekf.update(x, P, z, z_hat, H, np.diag([1.0, 1e-6, 1e-6]))
+    # the 6 m cross-range innovation moves the estimate east, towards +3 m, not around the circle
+    assert 0.0 < x1[0] < 3.0 and abs(x1[1] + 3000.0) < 1.0
+    assert nis < 11.0
+    w = ekf.wrap_angles(np.array([0.0, 3 * math.pi, -math.pi]), (1, 2))
+    assert w[1] == pytest.approx(math.pi) and w[2] == math.pi
+
+
+def test_stationary_target_converges():
+    rng = np.random.default_rng(RNG_SEED + 5)
+    o = np.array([0.0, 0.0, 100.0])
+    truth = np.array([3000.0, 4000.0, 600.0])
+    R = np.diag([10.0**2, 0.002**2, 0.002**2])
+    z0 = polar_truth(truth, o) + rng.normal(size=3) * np.sqrt(np.diag(R))
+    x, P = ekf.init_from_polar(z0, R, o, velocity_std=50.0)
+    err0 = np.linalg.norm(x[:3] - truth)
+    traces = [np.trace(P[:3, :3])]
+    for _ in range(200):
+        x, P = ekf.predict(x, P, 1.0, 0.0)  # a stationary model: P shrinks without floor
+        z_hat, H = ekf.polar_measurement(x, o)
+        z = polar_truth(truth, o) + rng.normal(size=3) * np.sqrt(np.diag(R))
+        x, P, _ = ekf.update(x, P, z, z_hat, H, R)
+        traces.append(np.trace(P[:3, :3]))
+    assert traces[-1] < traces[0] / 50
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(traces[1:], traces[2:]))
+    e = x[:3] - truth
+    assert e @ np.linalg.solve(P[:3, :3], e) < 16.27  # chi2(3) 99.9 %
+    assert np.linalg.norm(e) < max(err0 / 3, 5.0)
+    assert np.linalg.norm(x[3:]) < 0.5
+
+
+def test_init_from_polar_covariance_matches_monte_carlo():
+    rng = np.random.default_rng(RNG_SEED + 6)
+    o = np.array([10.0, -20.0, 30.0])
+    z = np.array([4000.0, 0.8, 0.2])
+    R = np.diag([15.0**2, 0.003**2, 0.004**2])
+    x, P = ekf.init_from_polar(z, R, o, velocity_std=70.0)
+    samples = np.array([ekf.polar_to_cartesian(z + rng.normal(size=3) * np.sqrt(np.diag(R)), o)[0]
+                        for _ in range(4000)])
+    np.testing.assert_allclose(np.cov(samples.T), P[:3, :3], rtol=0.1, atol=2.0)
+    assert np.array_equal(x[3:], np.zeros(3)) and np.array_equal(P[3:, 3:], np.eye(3) * 4900.0)
+    x, P = ekf.init_from_cartesian(np.arange(6.0), np.eye(6) * 4.0, velocity_std=70.0)
+    assert np.array_equal(x, np.arange(6.0)) and np.array_equal(P, np.eye(6) * 4.0)
+    x, P = ekf.init_from_cartesian(np.arange(3.0), np.eye(3) * 4.0, velocity_std=70.0)
+    assert np.array_equal(x[3:], np.zeros(3)) and P[4, 4] == 4900.0 and P[1, 1] == 4.0
+
+
+@pytest.mark.parametrize("polar", [True, False])
+def test_nis_is_chi_square_on_average(polar):
+    """A consistent filter on a truth drawn from its own model: mean NIS = dof."""
+    rng = np.random.default_rng(RNG_SEED + 7 + polar)
+    q, dt = 0.5, 1.0
+    Q = ekf.cv_process_noise(dt, q)
+    LQ = np.linalg.cholesky(Q)
+    o = np.zeros(3)
+    if polar:
+        R = np.diag([20.0**2, 0.001**2, 0.001**2])
+    else:
+        R = np.eye(3) * 9.0
+    sd = np.sqrt(np.diag(R))
+    nis_all = []
+    for _ in range(80):
+        truth = np.array([8000.0, 6000.0, 1000.0, -40.0, -30.0, 0.0]) + rng.normal(size=6) * [50, 50, 20, 2, 2, 1]
+        P = np.diag([50.0**2, 50.0**2, 20.0**2, 4.0, 4.0, 1.0])
+        x = truth + np.linalg.cholesky(P) @ rng.normal(size=6)
+        for _ in range(40):
+            truth = ekf.cv_transition(dt) @ truth + LQ @ rng.normal(size=6)
+            x, P = ekf.predict(x, P, dt, q)
+            if polar:
+                z = polar_truth(truth[:3], o) + rng.normal(size=3) * sd
+                z_hat, H = ekf.polar_measurement(x, o)
+                x, P, nis = ekf.update(x, P, z, z_hat, H, R)
+            else:
+                z = truth[:3] + rng.normal(size=3) * sd
+                z_hat, H = ekf.cartesian_measurement(x, with_velocity=False)
+                x, P, nis = ekf.update(x, P, z, z_hat, H, R, angle_rows=())
+            nis_all.append(nis)
+    mean = float(np.mean(nis_all))
+    assert 2.8 < mean < 3.2, mean  # 3200 samples: sd of the mean ~ 0.04

@@ -146,9 +146,14 @@ def cmd_up(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from services.bench import bench_core
+    if args.suite == "pipeline":
+        from services.bench_pipeline import bench_pipeline
 
-    result = bench_core(quick=args.quick)
+        result = bench_pipeline(ticks=300 if args.quick else 1500)
+    else:
+        from services.bench import bench_core
+
+        result = bench_core(quick=args.quick)
     if args.json:
         print(json.dumps(result))
     else:
@@ -201,7 +206,7 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_router)
 
     s = sub.add_parser("bench", help="benchmarks")
-    s.add_argument("suite", choices=["core"], help="which benchmark")
+    s.add_argument("suite", choices=["core", "pipeline"], help="which benchmark")
     s.add_argument("--json", action="store_true", help="one JSON object on one line")
     s.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
     s.set_defaults(func=cmd_bench)

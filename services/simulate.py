@@ -53,11 +53,14 @@ class Collector:
         self.flight = flight
         self.namespace = namespace
         self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in self.KINDS}
+        self._topic_of: dict[str, str] = {}
         for topic in self.KINDS:
             bus.subscribe(wildcard(topic, namespace), self.handle)
 
     def handle(self, k: str, payload: bytes) -> None:
-        topic = split_key(k, self.namespace).topic.name
+        topic = self._topic_of.get(k)
+        if topic is None:
+            topic = self._topic_of[k] = split_key(k, self.namespace).topic.name
         getattr(self.flight, self.KINDS[topic]).append(self._decoders[topic].decode(payload))
 
 

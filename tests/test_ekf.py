@@ -233,3 +233,48 @@ def test_nis_is_chi_square_on_average(polar):
             nis_all.append(nis)
     mean = float(np.mean(nis_all))
     assert 2.8 < mean < 3.2, mean  # 3200 samples: sd of the mean ~ 0.04
+
+
+def brute_force_assignment_value(d2, gate):
+    """max sum(gate - d2) over partial matchings of admissible pairs, by enumeration."""
+    t, d = d2.shape
+    best = 0.0
+
+    def rec(i, used, value):
+        nonlocal best
+        if i == t:
+            best = max(best, value)
+            return
+        rec(i + 1, used, value)
+        for j in range(d):
+            if j not in used and d2[i, j] <= gate[j]:
+                rec(i + 1, used | {j}, value + gate[j] - d2[i, j])
+
+    rec(0, frozenset(), 0.0)
+    return best
+
+
+def test_gnn_assign_is_the_optimal_gated_assignment():
+    rng = np.random.default_rng(RNG_SEED + 9)
+    for _ in range(300):
+        t, d = rng.integers(0, 5, size=2)
+        d2 = rng.exponential(8.0, size=(t, d))
+        d2[rng.random((t, d)) < 0.15] = np.inf
+        d2[rng.random((t, d)) < 0.05] = np.nan
+        gate = rng.choice([11.345, 16.812], size=d)
+        pairs = ekf.gnn_assign(d2, gate)
+        rows, cols = [p[0] for p in pairs], [p[1] for p in pairs]
+        assert len(set(rows)) == len(rows) and len(set(cols)) == len(cols) and rows == sorted(rows)
+        assert all(d2[i, j] <= gate[j] for i, j in pairs)
+        value = sum(gate[j] - d2[i, j] for i, j in pairs)
+        assert value == pytest.approx(brute_force_assignment_value(d2, gate), abs=1e-9)
+        assert ekf.gnn_assign(d2, gate) == pairs  # deterministic
+
+
+def test_gnn_assign_beats_greedy_nearest_first():
+    # greedy takes (0, 0) first and leaves track 1 without its only admissible detection
+    assert ekf.gnn_assign(np.array([[1.0, 5.0], [3.0, np.inf]]), 11.345) == [(0, 1), (1, 0)]
+    # ties resolve to the lowest indices
+    assert ekf.gnn_assign(np.array([[2.0, 2.0], [2.0, 2.0]]), 11.345) == [(0, 0), (1, 1)]
+    assert ekf.gnn_assign(np.zeros((0, 3)), 11.345) == [] and ekf.gnn_assign(np.zeros((2, 0)), 1.0) == []
+    assert ekf.gnn_assign(np.array([[12.0]]), 11.345) == []

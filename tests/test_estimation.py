@@ -103,28 +103,32 @@ def test_radar_target_gives_a_confirmed_track_within_a_few_sigmas():
 
 
 def test_crossing_targets_keep_their_ids():
-    # A flies east, B north, both through (0, 5000) at t = 50 s, B 60 m lower; detections shuffled
+    # A flies east, B crosses its path at 11.5 deg, 20 m lower, both at (0, 5000) at t = 50 s:
+    # within 30 m of each other (radar noise ~5 m per axis) for 5 scans. Order shuffled.
     a = (np.array([-2000.0, 5000.0, 1200.0]), np.array([40.0, 0.0, 0.0]))
-    b = (np.array([0.0, 3000.0, 1140.0]), np.array([0.0, 40.0, 0.0]))
+    vb = 40.0 * np.array([math.cos(0.2), math.sin(0.2), 0.0])
+    b = (np.array([0.0, 5000.0, 1180.0]) - 50.0 * vb, vb)
     rng = np.random.default_rng(7)
     o = np.array([0.0, 0.0, 1000.0])
     messages = []
     for k in range(90):
         dets = [radar(p + v * k, o, rng, range_std=5.0, angle_std=0.001) for p, v in (a, b)]
-        if k > 0 and rng.random() < 0.5:
+        if rng.random() < 0.5:
             dets.reverse()
-        messages.append(msg(k * SECOND, dets))
+        messages.append(msg(k * SECOND, dets, observer=o))
     _, outs = run(messages)
-    first = by_id(outs[2])
-    ida = min(first, key=lambda i: np.linalg.norm(np.subtract(first[i].position, a[0] + 2 * a[1])))
+    first = by_id(outs[5])
+    assert len(first) == 2
+    ida = min(first, key=lambda i: np.linalg.norm(np.subtract(first[i].position, a[0] + 5 * a[1])))
     idb = next(i for i in first if i != ida)
-    for k, out in enumerate(outs[2:], start=2):
+    close = 0
+    for k, out in enumerate(outs[5:], start=5):
         tr = by_id(out)
         assert set(tr) == {ida, idb}
         assert np.linalg.norm(np.subtract(tr[ida].position, a[0] + k * a[1])) < 25.0
         assert np.linalg.norm(np.subtract(tr[idb].position, b[0] + k * b[1])) < 25.0
-    # they were closer than the separation of their gates at the crossing
-    assert np.linalg.norm(a[0] + 50 * a[1] - b[0] - 50 * b[1]) == pytest.approx(60.0)
+        close += np.linalg.norm(a[0] + k * a[1] - b[0] - k * b[1]) < 30.0
+    assert close == 5
 
 
 def test_missing_target_coasts_then_is_deleted_and_non_scans_count_no_miss():
@@ -185,7 +189,7 @@ def test_radar_of_an_identified_aircraft_updates_its_track():
         adsb = Detection(sensor="adsb", target_id="n123", position=(p + rng.normal(size=3) * 5).tolist(),
                          velocity=(v + rng.normal(size=3) * 0.5).tolist(), position_std_m=5.0,
                          velocity_std_mps=0.5)
-        messages.append(msg(k * SECOND, [radar(p, o, rng), adsb]))
+        messages.append(msg(k * SECOND, [radar(p, o, rng), adsb], observer=o))
     state, outs = run(messages)
     assert [t.track_id for t in outs[-1].tracks] == ["n123"]
     assert [t.track_id for t in state.tracks] == ["n123"]

@@ -137,6 +137,8 @@ def cone_distance(v, p_o, p_i, v_i):
 @given(vec, vel, vec, vel, st.floats(20, 400), st.integers(0, 2**31))
 def test_resolution_is_outside_cone_and_no_worse_than_any_feasible_sample(p_o, v_d, p_i, v_i, s, seed):
     assume(np.linalg.norm(np.subtract(p_i, p_o)) > s * 1.0001)
+    # v = v_i + u' cannot carry a relative velocity below the rounding of v_i itself.
+    assume(np.linalg.norm(np.subtract(v_d, v_i)) > 1e-9 * max(1.0, np.linalg.norm(v_i)))
     res = resolve(p_o, v_d, p_i, v_i, s, np.inf, special_tol_rad=0.0)
     mode, v, dev = one(res)
     assert mode in (MODE_NONE, MODE_TANGENT)

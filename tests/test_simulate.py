@@ -46,10 +46,10 @@ def test_simulate_every_scenario(path, tmp_path):
 def test_unequipped_paper_encounter_loses_separation(tmp_path):
     text = (SCENARIOS[0].parent / "paper.toml").read_text().replace("equipped = true", "equipped = false")
     flight = fly(load_scenario(text))
-    assert flight.commands == []
+    assert flight.consumed_commands() == []
     from services.report import summarise
 
-    summary = summarise(flight.scenario, flight.truths, flight.commands)
+    summary = summarise(flight.scenario, flight.truths, flight.consumed_commands())
     assert summary["loss_of_separation"] and summary["min_separation_m"] == pytest.approx(1000**0.5, rel=1e-3)
 
 
@@ -66,4 +66,4 @@ def test_recorded_messages_carry_stamps_from_the_scenario_clock():
     flight = fly(scenario)
     stamps = sorted({t.header.stamp_ns for t in flight.truths})
     assert stamps[:3] == [0, 50_000_000, 100_000_000]
-    assert [c.header.stamp_ns for c in flight.commands] == stamps[:-1]
+    assert [c.header.stamp_ns for c in flight.consumed_commands()] == stamps[:-1]

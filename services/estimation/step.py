@@ -7,8 +7,9 @@ returns a new one, never modifying its input.
 Per message:
 
 1. Predict every track by ``dt`` = the stamp difference (integer ns; the
-   first message has no predict) with the constant-velocity model
-   (:mod:`services.kernels.ekf`).
+   first message has no predict; a message at the same stamp as the last
+   one is not predicted and counts as another scan) with the
+   constant-velocity model (:mod:`services.kernels.ekf`).
 2. Only when ``detections.scan`` is true (absent/UNSET counts as true) are
    detections associated and tracks updated; a message that is not a scan
    only predicts, its detections are ignored and no track counts a miss.
@@ -18,11 +19,15 @@ Per message:
    (radar) are associated by gated global-nearest-neighbour on the squared
    Mahalanobis distance ``νᵀ S⁻¹ ν`` over *all* tracks, identified ones
    included, so a radar return of an ADS-B aircraft updates its track
-   instead of spawning a duplicate. The assignment is greedy in increasing
-   distance — not the optimal assignment (no Hungarian/auction: a vehicle
-   holds a few tracks and gates rarely overlap) — with ties broken by track
-   id then detection index; each anonymous detection goes to at most one
-   track and each track takes at most one anonymous detection per scan.
+   instead of spawning a duplicate. The assignment is the optimal one
+   (:func:`services.kernels.ekf.gnn_assign`, Hungarian algorithm:
+   maximum ``Σ (gate − d²)``), not greedy nearest-first, which can leave
+   a track without its only gated detection and swaps targets crossing
+   at a shallow angle more often; it is solved first for the
+   confirmed and coasting tracks, then for the tentative tracks with the
+   detections left. Deterministic: rows in track (creation) order, columns
+   in message order. Each anonymous detection goes to at most one track and
+   each track takes at most one anonymous detection per scan.
 4. Associated tracks are updated (Joseph form). Unassociated anonymous
    detections start tentative tracks ``"T1"``, ``"T2"``, ... (a counter in
    the state; an id already in use is skipped).
@@ -60,8 +65,8 @@ from msgspec import UNSET
 
 from schemas import ANGLE_SENSORS, Detection, Detections, Header, Scenario, Track, Tracks
 from services.kernels.ekf import (
-    cartesian_measurement, init_from_cartesian, init_from_polar, innovation, polar_measurement,
-    predict_many, update,
+    cartesian_measurement, gnn_assign, init_from_cartesian, init_from_polar, innovation,
+    polar_measurement, predict_many, update,
 )
 
 TENTATIVE, CONFIRMED, COASTING = "tentative", "confirmed", "coasting"
@@ -296,6 +301,14 @@ def _keep(x: np.ndarray, P: np.ndarray, config: EstimationConfig) -> bool:
 def step(state: EstimationState, detections: Detections,
          config: EstimationConfig) -> tuple[EstimationState, Tracks]:
     """Predict, associate, update, manage and publish the tracks for one Detections message."""
+    # Absurd finite inputs may overflow: every result is checked for finiteness
+    # (the update is refused, the track dropped), so numpy's warnings are noise.
+    with np.errstate(all="ignore"):
+        return _step(state, detections, config)
+
+
+def _step(state: EstimationState, detections: Detections,
+          config: EstimationConfig) -> tuple[EstimationState, Tracks]:
     stamp = detections.header.stamp_ns
     last = state.last_stamp_ns
     if (not isinstance(stamp, int) or isinstance(stamp, bool) or (last is not None and stamp < last)
@@ -348,28 +361,29 @@ def step(state: EstimationState, detections: Detections,
                 Ps.append(P0)
                 hit.append(True)
 
-        # Anonymous detections: greedy gated nearest neighbour over all tracks.
+        # Anonymous detections: gated global nearest neighbour, established
+        # tracks first, then tentative ones with the detections left over (a
+        # new track has a large P, hence small distances: it must not take
+        # the detection of a confirmed track that coasted for a scan).
         anonymous = [m for m in measurements if m.target_id is None]
-        candidates = []
-        for j in range(len(xs)):
-            for i, m in enumerate(anonymous):
-                gate = config.gate_chi2_3dof if m.z.shape[0] == 3 else config.gate_chi2_6dof
-                d2 = _distance2(xs[j], Ps[j], m)
-                if d2 <= gate:
-                    candidates.append((d2, ids[j], i, j))
-        candidates.sort(key=lambda c: (c[0], c[1], c[2]))
-        taken_tracks: set[int] = set()
+        gates = np.array([config.gate_chi2_3dof if m.z.shape[0] == 3 else config.gate_chi2_6dof
+                          for m in anonymous])
+        tentative = [j >= n or state.tracks[j].status == TENTATIVE for j in range(len(xs))]
         taken_detections: set[int] = set()
-        for _, _, i, j in candidates:
-            if j in taken_tracks or i in taken_detections:
+        for group in (False, True):
+            rows = [j for j in range(len(xs)) if tentative[j] == group]
+            cols = [i for i in range(len(anonymous)) if i not in taken_detections]
+            if not rows or not cols:
                 continue
-            result = _apply(xs[j], Ps[j], anonymous[i])
-            if result is None:
-                continue
-            xs[j], Ps[j] = result
-            hit[j] = True
-            taken_tracks.add(j)
-            taken_detections.add(i)
+            d2 = np.array([[_distance2(xs[j], Ps[j], anonymous[i]) for i in cols] for j in rows])
+            for r, c in gnn_assign(d2, gates[cols]):
+                j, i = rows[r], cols[c]
+                result = _apply(xs[j], Ps[j], anonymous[i])
+                if result is None:
+                    continue
+                xs[j], Ps[j] = result
+                hit[j] = True
+                taken_detections.add(i)
         for i, m in enumerate(anonymous):
             if i in taken_detections:
                 continue

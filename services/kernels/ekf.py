@@ -35,6 +35,7 @@ __all__ = [
     "cartesian_measurement",
     "cv_process_noise",
     "cv_transition",
+    "gnn_assign",
     "init_from_cartesian",
     "init_from_polar",
     "innovation",
@@ -313,3 +314,80 @@ def init_from_cartesian(z, R, velocity_std: float) -> tuple[np.ndarray, np.ndarr
     if m == 3:
         P[3:, 3:] = np.eye(3) * float(velocity_std) ** 2
     return x, _symmetric(P)
+
+
+# --------------------------------------------------------------------------
+# Data association
+# --------------------------------------------------------------------------
+def gnn_assign(d2, gate) -> list[tuple[int, int]]:
+    """Global-nearest-neighbour assignment of T tracks (rows) to D detections (columns).
+
+    ``d2`` (T, D) holds squared Mahalanobis distances (``inf`` for pairs that
+    cannot be compared), ``gate`` the chi-square gate of each detection (a
+    scalar or (D,)). A pair is admissible when ``d2 <= gate``; the result
+    maximises ``Σ (gate − d2)`` over the assigned pairs, each track and each
+    detection used at most once — so an admissible pair is only left out for
+    a better overall assignment, never for a locally nearer one, as a greedy
+    nearest-first pass would. Solved exactly by the Hungarian algorithm
+    (potentials, O(n³) with n = max(T, D); the cost ``min(d2 − gate, 0)`` is
+    padded square with zeros, zero meaning "unassigned"). Deterministic:
+    the scan order is the row/column order, so equal costs resolve to the
+    lowest indices first. Returns ``(row, col)`` pairs sorted by row.
+    """
+    d2 = np.asarray(d2, dtype=np.float64)
+    if d2.ndim != 2:
+        raise ValueError(f"d2: expected shape (T, D), got {d2.shape}")
+    t, d = d2.shape
+    g = np.broadcast_to(np.asarray(gate, dtype=np.float64), (d,))
+    if t == 0 or d == 0:
+        return []
+    admissible = d2 <= g[None, :]  # NaN and inf are never admissible
+    n = max(t, d)
+    cost = np.zeros((n, n))
+    cost[:t, :d] = np.where(admissible, d2 - g[None, :], 0.0)
+    col = _hungarian(cost)
+    return [(i, int(col[i])) for i in range(t) if col[i] < d and admissible[i, col[i]]]
+
+
+def _hungarian(cost: np.ndarray) -> np.ndarray:
+    """Column of each row in a minimum-cost perfect matching of a square finite matrix."""
+    n = cost.shape[0]
+    a = cost.tolist()
+    inf = math.inf
+    u = [0.0] * (n + 1)
+    v = [0.0] * (n + 1)
+    p = [0] * (n + 1)  # p[j]: row (1-based) matched to column j; 0 = none
+    way = [0] * (n + 1)
+    for i in range(1, n + 1):
+        p[0] = i
+        j0 = 0
+        minv = [inf] * (n + 1)
+        used = [False] * (n + 1)
+        while True:
+            used[j0] = True
+            i0, delta, j1 = p[j0], inf, 0
+            row = a[i0 - 1]
+            for j in range(1, n + 1):
+                if not used[j]:
+                    cur = row[j - 1] - u[i0] - v[j]
+                    if cur < minv[j]:
+                        minv[j], way[j] = cur, j0
+                    if minv[j] < delta:
+                        delta, j1 = minv[j], j
+            for j in range(n + 1):
+                if used[j]:
+                    u[p[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+    col = np.empty(n, dtype=np.int64)
+    for j in range(1, n + 1):
+        col[p[j] - 1] = j - 1
+    return col

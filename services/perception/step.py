@@ -135,7 +135,7 @@ def _finite_number(x) -> bool:
 
 
 def _finite_vector(v) -> bool:
-    return isinstance(v, list) and len(v) == 3 and all(_finite_number(x) for x in v)
+    return isinstance(v, (list, tuple)) and len(v) == 3 and all(_finite_number(x) for x in v)
 
 
 def _valid(truth: VehicleState) -> bool:

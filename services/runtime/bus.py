@@ -53,11 +53,20 @@ class MemoryBus:
 
     def __init__(self) -> None:
         self._subs: list[tuple[str, Callback]] = []
+        self._routes: dict[str, tuple[Callback, ...]] = {}
         self._queue: deque[tuple[str, bytes]] = deque()
         self._draining = False
 
     def subscribe(self, pattern: str, callback: Callback) -> None:
         self._subs.append((pattern, callback))
+        self._routes.clear()
+
+    def _route(self, key: str) -> tuple[Callback, ...]:
+        """The callbacks of ``key``, in subscription order (matched once per key)."""
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = tuple(cb for pattern, cb in self._subs if key_matches(pattern, key))
+        return route
 
     def publish(self, key: str, payload: bytes) -> None:
         self._queue.append((key, payload))
@@ -67,12 +76,12 @@ class MemoryBus:
         try:
             while self._queue:
                 k, p = self._queue.popleft()
-                for pattern, callback in tuple(self._subs):
-                    if key_matches(pattern, k):
-                        callback(k, p)
+                for callback in self._route(k):
+                    callback(k, p)
         finally:
             self._draining = False
 
     def close(self) -> None:
         self._subs.clear()
+        self._routes.clear()
         self._queue.clear()

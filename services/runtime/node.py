@@ -41,6 +41,7 @@ class Node:
         self._encoder = msgspec.json.Encoder()
         self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in {s.topic for s in core.inputs}}
         self._slot_of: dict[str, Slot] = {}
+        self._keys: dict[Slot, str] = {}
         self._pending: dict[int, dict[Slot, object]] = {}
         self.latest: dict[Slot, object] = {}
         self.last_stamp = -1
@@ -66,13 +67,13 @@ class Node:
     def handle(self, k: str, payload: bytes) -> None:
         """One message from the bus."""
         slot = self._slot_of[k]
+        self.inputs += 1
         try:
             msg = self._decoders[slot.topic].decode(payload)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             self.reject(f"decode {slot.topic}: {exc}")
             return
         stamp = msg.header.stamp_ns
-        self.inputs += 1
         self.latest[slot] = msg
         if not self.join:
             return
@@ -123,7 +124,10 @@ class Node:
 
     def publish(self, outputs) -> None:
         for slot, msg in outputs:
-            self.bus.publish(key(slot.topic, slot.vehicle, self.namespace), self._encoder.encode(msg))
+            k = self._keys.get(slot)
+            if k is None:
+                k = self._keys[slot] = key(slot.topic, slot.vehicle, self.namespace)
+            self.bus.publish(k, self._encoder.encode(msg))
             self.outputs += 1
 
     def health(self, **extra) -> Health:

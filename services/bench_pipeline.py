@@ -1,0 +1,192 @@
+"""``aca bench pipeline``: latency and lockstep rate of the distributed stack, beside its floor.
+
+The pipeline: a router, the four service processes of one equipped vehicle
+(perception, estimation, conflict, avoidance) on the paper's encounter, and
+this process as the sim, stepping in lockstep. Latency is the wall time from
+publishing a tick's truths to receiving that tick's command: five Zenoh
+hops (sim → perception → estimation → conflict → avoidance → sim), each a
+client → router → client leg.
+
+The floor, measured in the same run on the same router: four bare relay
+processes that forward bytes unchanged, in a chain of the same five hops,
+driven one message at a time with the same truth payload. Its latency is
+what the transport alone costs; its rate the most ticks per second any
+lockstep chain of five hops could reach.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import msgspec
+
+from schemas import Header, load_scenario, split_key, wildcard
+from services.graph import PER_VEHICLE, make_core
+from services.launch import aca, free_port, spawn, stop_all, wait_for_port
+from services.runtime.node import Node
+from services.runtime.serve import install_stop_handlers
+from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+
+SCENARIO = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "paper.toml"
+RELAYS = 4
+
+
+def _percentiles(samples_us: list[float]) -> dict:
+    ordered = sorted(samples_us)
+    return {"p50": ordered[len(ordered) // 2], "p99": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]}
+
+
+def _wait_health(bus: ZenohBus, namespace: str, expected: set, timeout_s: float) -> None:
+    seen: set = set()
+
+    def on_health(k: str, _payload: bytes) -> None:
+        parts = split_key(k, namespace)
+        seen.add((parts.parts["service"], parts.vehicle))
+
+    bus.subscribe(wildcard("health", namespace), on_health)
+    deadline = time.monotonic() + timeout_s
+    while not expected <= seen:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"services not up: missing {sorted(expected - seen)}")
+        bus.pump(0.05)
+
+
+class _Stamped(msgspec.Struct):
+    """Just the stamp of any message: decoded without the rest."""
+
+    header: Header
+
+
+_STAMP = msgspec.json.Decoder(_Stamped)
+
+
+class _TimedBus:
+    """The sim's bus, noting when each tick's truths go out and when its command comes back."""
+
+    def __init__(self, bus: ZenohBus, namespace: str):
+        self.bus, self.namespace = bus, namespace
+        self.sent: dict[int, float] = {}
+        self.latency_us: list[float] = []
+
+    def publish(self, k: str, payload: bytes) -> None:
+        self.bus.publish(k, payload)
+        if "/truth/" in k:
+            self.sent.setdefault(_STAMP.decode(payload).header.stamp_ns, time.perf_counter())
+
+    def subscribe(self, pattern, callback) -> None:
+        def timed(k: str, payload: bytes) -> None:
+            stamp = _STAMP.decode(payload).header.stamp_ns
+            if stamp in self.sent:
+                self.latency_us.append((time.perf_counter() - self.sent[stamp]) * 1e6)
+            callback(k, payload)
+
+        self.bus.subscribe(pattern, timed)
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+def _pipeline(endpoint: str, scenario_path: Path, ticks: int, log_dir: Path) -> dict:
+    scenario = load_scenario(scenario_path)
+    namespace = f"bench/{uuid.uuid4().hex[:8]}"
+    vehicle = next(v.id for v in scenario.vehicles if v.equipped)
+    children = [spawn(f"{s}-{vehicle}", aca("service", s, "--vehicle", vehicle, "--scenario", str(scenario_path),
+                                            "--connect", endpoint, "--namespace", namespace), log_dir)
+                for s in PER_VEHICLE]
+    bus = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    try:
+        _wait_health(bus, namespace, {(s, vehicle) for s in PER_VEHICLE}, 180.0)
+        timed = _TimedBus(bus, namespace)
+        node = Node(make_core("sim", scenario), timed, namespace)
+        t0 = time.perf_counter()
+        node.start()
+        while node.state.tick < ticks:
+            bus.pump(1.0)
+        elapsed = time.perf_counter() - t0
+        warm = timed.latency_us[len(timed.latency_us) // 10:]  # drop the first 10 %: caches, JIT
+        return {"latency_us": _percentiles(warm), "lockstep_ticks_per_s": node.state.tick / elapsed}
+    finally:
+        stop_all(children)
+        bus.close()
+
+
+def _floor(endpoint: str, payload: bytes, messages: int, log_dir: Path) -> dict:
+    namespace = f"bench/{uuid.uuid4().hex[:8]}"
+    hop = [f"{namespace}/relay/{i}" for i in range(RELAYS + 1)]
+    children = [spawn(f"relay-{i}", [sys.executable, "-m", "services.bench_pipeline", "relay", hop[i], hop[i + 1],
+                                     endpoint], log_dir) for i in range(RELAYS)]
+    bus = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    try:
+        got = threading.Event()
+        bus.subscribe(hop[-1], lambda k, p: got.set())
+        deadline = time.monotonic() + 60
+        while not got.is_set():  # until the chain is connected end to end
+            if time.monotonic() > deadline:
+                raise TimeoutError("relay chain did not connect")
+            bus.publish(hop[0], payload)
+            bus.pump(0.2)
+        bus.pump(0.5)
+        samples = []
+        t_start = time.perf_counter()
+        for _ in range(messages):
+            got.clear()
+            t0 = time.perf_counter()
+            bus.publish(hop[0], payload)
+            while not got.is_set():
+                bus.pump(1.0)
+            samples.append((time.perf_counter() - t0) * 1e6)
+        elapsed = time.perf_counter() - t_start
+        return {"floor_us": _percentiles(samples[messages // 10:]), "floor_ticks_per_s": messages / elapsed}
+    finally:
+        stop_all(children)
+        bus.close()
+
+
+def bench_pipeline(ticks: int = 1500) -> dict:
+    """Pipeline figures and their floor, measured in one run (a router of our own on loopback)."""
+    log_dir = Path(tempfile.mkdtemp(prefix="aca-bench-"))
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = spawn("router", aca("router", "--listen", endpoint), log_dir)
+    try:
+        wait_for_port(port, time.monotonic() + 30)
+        scenario = load_scenario(SCENARIO)
+        sim = make_core("sim", scenario)
+        _, truths = sim.start(None)
+        payload = msgspec.json.encode(truths[0])
+        result = _pipeline(endpoint, SCENARIO, ticks, log_dir)
+        result.update(_floor(endpoint, payload, ticks, log_dir))
+    finally:
+        stop_all([router])
+    result["latency_vs_floor_p50"] = result["latency_us"]["p50"] / result["floor_us"]["p50"]
+    result["lockstep_vs_floor_rate"] = result["lockstep_ticks_per_s"] / result["floor_ticks_per_s"]
+    result["targets_met"] = {
+        "p50_within_1.5x_floor": result["latency_vs_floor_p50"] <= 1.5,
+        "p99_under_2ms": result["latency_us"]["p99"] < 2000.0,
+        "lockstep_at_least_half_floor": result["lockstep_vs_floor_rate"] >= 0.5,
+    }
+    result["ticks"] = ticks
+    return result
+
+
+def relay(source: str, target: str, endpoint: str) -> int:
+    """Forward every payload on ``source`` to ``target`` unchanged, until SIGTERM."""
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    bus = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    try:
+        bus.subscribe(source, lambda k, p: bus.publish(target, p))
+        while not stop.is_set():
+            bus.pump(0.1)
+    finally:
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["relay"]:
+    sys.exit(relay(*sys.argv[2:5]))

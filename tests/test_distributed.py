@@ -1,0 +1,126 @@
+"""The stack as real processes on a real Zenoh: `aca up` against `aca simulate`.
+
+Every run starts its own router on a free loopback port (multicast scouting
+off) under a unique namespace, and every test has a timeout.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "deploy" / "scenarios"
+
+
+def aca(*args):
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+def namespace():
+    return f"test/{uuid.uuid4().hex[:10]}"
+
+
+def scenario(tmp_path, name, *, duration=None, sensors=None):
+    text = (SCENARIOS / f"{name}.toml").read_text()
+    if duration is not None:
+        text = text.replace(text.split("duration_s = ")[1].split("\n")[0], f"{duration}", 1)
+    if sensors is not None:
+        text += f"\n[sensors]\nkind = \"{sensors}\"\n"
+    path = tmp_path / f"{name}-{sensors or 'perfect'}.toml"
+    path.write_text(text)
+    return path
+
+
+def run(args, timeout):
+    return subprocess.run(aca(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def up_and_simulate(tmp_path, path):
+    up = run(["up", str(path), "--namespace", namespace(), "--out", str(tmp_path / "up")], timeout=240)
+    assert up.returncode == 0, up.stderr[-3000:]
+    sim = run(["simulate", str(path), "--out", str(tmp_path / "sim")], timeout=240)
+    assert sim.returncode == 0, sim.stderr[-3000:]
+    return tmp_path / "up", tmp_path / "sim"
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("sensors", [None, "radar"])
+def test_up_is_byte_identical_to_simulate(tmp_path, sensors):
+    path = scenario(tmp_path, "paper", duration=70.0, sensors=sensors)
+    up, sim = up_and_simulate(tmp_path, path)
+    assert (up / "trajectory.csv").read_bytes() == (sim / "trajectory.csv").read_bytes()
+    summary = json.loads((up / "summary.json").read_text())
+    assert not summary["loss_of_separation"] and summary["vehicles"]["uav2"]["time_in_mode_s"]["avoid"] > 10
+    assert summary == json.loads((sim / "summary.json").read_text())
+    for name in ("router", "sim-world", "perception-uav2", "estimation-uav2", "conflict-uav2", "avoidance-uav2"):
+        assert (up / "logs" / f"{name}.log").exists()
+
+
+@pytest.mark.timeout(300)
+def test_two_equipped_vehicles_both_avoid(tmp_path):
+    path = scenario(tmp_path, "two_equipped", duration=110.0)
+    out = tmp_path / "up"
+    up = run(["up", str(path), "--namespace", namespace(), "--out", str(out)], timeout=240)
+    assert up.returncode == 0, up.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["loss_of_separation"]
+    for vehicle in ("east", "north"):
+        assert summary["vehicles"][vehicle]["time_in_mode_s"]["avoid"] > 10, summary["vehicles"]
+
+
+def children_of(pid):
+    """Pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+@pytest.mark.timeout(240)
+def test_killed_service_fails_the_launch_loudly(tmp_path):
+    path = scenario(tmp_path, "paper")
+    out = tmp_path / "up"
+    proc = subprocess.Popen(aca("up", str(path), "--namespace", namespace(), "--out", str(out)), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        victim = None
+        deadline = time.monotonic() + 180
+        while victim is None and time.monotonic() < deadline:
+            for pid in children_of(proc.pid):
+                if "service avoidance" in cmdline(pid):
+                    victim = pid
+            time.sleep(0.2)
+        assert victim is not None, "avoidance process never started"
+        time.sleep(8.0)  # services up, the sim stepping
+        assert proc.poll() is None
+        os.kill(victim, signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 1
+        assert "FAILED" in stderr and "avoidance-uav2 exited with status -9" in stderr
+        assert (out / "logs" / "avoidance-uav2.log").exists()
+        for pid in children_of(proc.pid):
+            pytest.fail(f"left a child behind: {cmdline(pid)}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -1,0 +1,119 @@
+"""The node runtime: key matching, the memory bus, the stamp join and rejects, the Zenoh bus."""
+
+import threading
+import time
+import uuid
+
+import msgspec
+import pytest
+
+from schemas import Header, VehicleState, key
+from services.graph import Core, Slot
+from services.launch import free_port
+from services.runtime.bus import MemoryBus, key_matches
+from services.runtime.node import Node
+from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+
+ENC = msgspec.json.Encoder()
+
+
+def truth(vehicle, stamp, x=0.0):
+    return VehicleState(header=Header(stamp_ns=stamp, seq=0, source="test"), vehicle=vehicle,
+                        position=[x, 0.0, 0.0], velocity=[1.0, 0.0, 0.0], speed_mps=1.0,
+                        heading_rad=0.0, flight_path_rad=0.0, roll_rad=0.0)
+
+
+def test_key_matches():
+    assert key_matches("aca/*/truth/state", "aca/uav1/truth/state")
+    assert not key_matches("aca/*/truth/state", "aca/uav1/x/truth/state")
+    assert key_matches("aca/**", "aca/uav1/health/sim")
+    assert key_matches("aca/**/state", "aca/a/b/state")
+    assert not key_matches("aca/uav1/truth/state", "aca/uav2/truth/state")
+
+
+def test_memory_bus_delivers_in_publication_order_without_recursion():
+    bus = MemoryBus()
+    seen = []
+
+    def relay(k, p):
+        seen.append((k, p))
+        if k == "a/1":
+            bus.publish("a/2", b"from relay")
+            assert seen[-1] == ("a/1", b"x")  # not delivered re-entrantly
+
+    bus.subscribe("a/*", relay)
+    bus.publish("a/1", b"x")
+    assert seen == [("a/1", b"x"), ("a/2", b"from relay")]
+
+
+def summing_core(vehicles):
+    """A core that adds the x of every vehicle's truth of one stamp."""
+    slots = tuple(Slot("truth", v) for v in vehicles)
+
+    def step(state, inputs):
+        assert set(inputs) == set(slots)
+        total = sum(inputs[s].position[0] for s in slots)
+        stamp = inputs[slots[0]].header.stamp_ns
+        return state + [(stamp, total)], []
+
+    return Core("test", "world", slots, (), [], step)
+
+
+def test_node_joins_by_stamp_and_rejects_bad_input():
+    bus = MemoryBus()
+    node = Node(summing_core(["a", "b"]), bus, "ns", log=open("/dev/null", "w"))
+    pub = lambda v, s, x=1.0: bus.publish(key("truth", v, "ns"), ENC.encode(truth(v, s, x)))
+    pub("a", 10, 1.0)
+    pub("b", 20, 5.0)           # stamp 20 waits for a
+    pub("b", 10, 2.0)           # completes stamp 10
+    assert node.state == [(10, 3.0)]
+    pub("a", 10, 9.0)           # stale: 10 already processed
+    pub("b", 20, 6.0)           # duplicate of b@20
+    bus.publish(key("truth", "a", "ns"), b"not json")
+    bus.publish(key("truth", "a", "ns"), b'{"header": 3}')
+    pub("a", 30, 1.0)
+    pub("b", 30, 1.0)           # completes 30; the incomplete 20 is dropped
+    assert node.state == [(10, 3.0), (30, 2.0)]
+    reasons = dict(node.rejects)
+    assert any("not after" in r for r in reasons)
+    assert any("duplicate" in r for r in reasons)
+    assert any(r.startswith("decode truth: JSON is malformed") for r in reasons)
+    assert any("`$.header`" in r for r in reasons)
+    assert any("incomplete" in r and "20" in r for r in reasons)
+    health = node.health()
+    assert health.rejects == 5 and health.inputs == 9 and health.step_p99_us > 0
+
+
+def test_step_exception_is_rejected_not_raised():
+    def boom(state, inputs):
+        raise ZeroDivisionError("bad geometry")
+
+    bus = MemoryBus()
+    node = Node(Core("test", "world", (Slot("truth", "a"),), (), None, boom), bus, "ns", log=open("/dev/null", "w"))
+    bus.publish(key("truth", "a", "ns"), ENC.encode(truth("a", 1)))
+    assert node.rejects == {"step: ZeroDivisionError: bad geometry": 1}
+
+
+@pytest.mark.timeout(60)
+def test_zenoh_bus_round_trip_on_loopback():
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    ns = f"test/{uuid.uuid4().hex[:8]}"
+    router = ZenohBus(zenoh_config(mode="router", listen=[endpoint]))
+    a = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    b = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    try:
+        got = []
+        b.subscribe(f"{ns}/**", lambda k, p: got.append((k, p)))
+        time.sleep(0.3)
+        for i in range(100):
+            a.publish(f"{ns}/x/{i % 3}", b"%d" % i)
+        deadline = time.monotonic() + 10
+        while len(got) < 100 and time.monotonic() < deadline:
+            b.pump(0.1)
+        assert [p for _, p in got] == [b"%d" % i for i in range(100)]
+        assert got[4][0] == f"{ns}/x/1"
+        assert threading.current_thread() is threading.main_thread()
+    finally:
+        for bus in (a, b, router):
+            bus.close()

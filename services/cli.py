@@ -58,24 +58,35 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Fly every shipped scenario in-process and print one line each."""
+    """The paper's encounter with the noisy radar, every service its own process over Zenoh."""
+    from services.launch import LaunchError, up
+    from services.report import write_report
+
     out = Path(args.out)
-    paths = sorted(scenarios_dir().glob("*.toml"))
-    if not paths:
-        sys.exit(f"aca: no scenarios in {scenarios_dir()}")
-    print(f"{'scenario':<22}{'min sep (m)':>12}{'S (m)':>8}{'LoS':>6}{'max roll (deg)':>16}"
-          f"{'max q (deg/s)':>15}{'rejoined':>10}")
-    failed = False
-    for path in paths:
-        scenario = _load(str(path))
-        s = _fly_and_report(scenario, out / scenario.name)
-        rejoined = all(v["rejoined_route"] for v in s["vehicles"].values())
-        failed |= s["loss_of_separation"] or not rejoined or not s["commands_within_limits"]
-        print(f"{scenario.name:<22}{s['min_separation_m']:>12.1f}{s['separation_minimum_m']:>8.0f}"
-              f"{'yes' if s['loss_of_separation'] else 'no':>6}{s['max_abs_roll_cmd_deg']:>16.1f}"
-              f"{s['max_abs_pitch_rate_cmd_dps']:>15.2f}{'yes' if rejoined else 'no':>10}")
-    print(f"summaries, trajectories and figures in {out}/<scenario>/")
-    return 1 if failed else 0
+    out.mkdir(parents=True, exist_ok=True)
+    paper = (scenarios_dir() / "paper.toml").read_text()
+    if "[sensors]" in paper:
+        sys.exit("aca demo: paper.toml already has a [sensors] section")
+    scenario_path = out / "paper_radar.toml"
+    scenario_path.write_text(paper + '\n[sensors]\nkind = "radar"   # added by aca demo: the noisy radar\n')
+    try:
+        flight = up(str(scenario_path), out=out)
+    except LaunchError as exc:
+        print(f"aca demo: FAILED: {exc}", file=sys.stderr)
+        return 1
+    s = write_report(out, flight.scenario, flight.truths, flight.consumed_commands())
+    v = next(iter(s["vehicles"].values()))
+    print(f"paper encounter, noisy radar, {len(flight.truths) // len(flight.scenario.vehicles)} ticks "
+          f"across {4 * len(s['vehicles']) + 2} processes")
+    print(f"  minimum separation {s['min_separation_m']:.1f} m (safety interval {s['separation_minimum_m']:.0f} m)"
+          f" at t = {s['min_separation_t_s']:.1f} s; loss of separation: {'YES' if s['loss_of_separation'] else 'no'}")
+    print(f"  largest roll command {s['max_abs_roll_cmd_deg']:.1f} deg (limit {s['roll_limit_deg']:.0f}), "
+          f"pitch rate {s['max_abs_pitch_rate_cmd_dps']:.2f} deg/s (limit {s['pitch_rate_limit_dps']:.0f})")
+    print(f"  time avoiding {v['time_in_mode_s'].get('avoid', 0.0):.1f} s, largest route deviation "
+          f"{v['max_route_deviation_m']:.0f} m, rejoined route: {'yes' if v['rejoined_route'] else 'NO'}")
+    print(f"  summary.json, trajectory.csv, figures and logs in {out}/")
+    ok = not s["loss_of_separation"] and s["commands_within_limits"] and v["rejoined_route"]
+    return 0 if ok else 1
 
 
 def _zenoh_config(args):
@@ -165,7 +176,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aca", description="UAV detect-and-avoid against non-cooperative intruders.")
     sub = p.add_subparsers(dest="verb", required=True)
 
-    s = sub.add_parser("demo", help="fly every shipped scenario and print the safety figures")
+    s = sub.add_parser("demo", help="the paper's encounter with the noisy radar, over Zenoh, one process per service")
     s.add_argument("--out", default="out/demo", help="output directory (default: out/demo)")
     s.set_defaults(func=cmd_demo)
 

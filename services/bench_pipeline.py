@@ -25,12 +25,12 @@ from pathlib import Path
 
 import msgspec
 
-from schemas import Header, load_scenario, split_key, wildcard
+from schemas import Header, load_scenario
 from services.graph import PER_VEHICLE, make_core
-from services.launch import aca, free_port, spawn, stop_all, wait_for_port
+from services.launch import aca, free_port, loopback_endpoint, peer_config, spawn, stop_all, wait_for_port
 from services.runtime.node import Node
-from services.runtime.serve import install_stop_handlers
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from services.runtime.serve import install_stop_handlers, wait_until_up
+from services.runtime.zenoh_bus import ZenohBus
 
 SCENARIO = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "paper.toml"
 RELAYS = 4
@@ -39,21 +39,6 @@ RELAYS = 4
 def _percentiles(samples_us: list[float]) -> dict:
     ordered = sorted(samples_us)
     return {"p50": ordered[len(ordered) // 2], "p99": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]}
-
-
-def _wait_health(bus: ZenohBus, namespace: str, expected: set, timeout_s: float) -> None:
-    seen: set = set()
-
-    def on_health(k: str, _payload: bytes) -> None:
-        parts = split_key(k, namespace)
-        seen.add((parts.parts["service"], parts.vehicle))
-
-    bus.subscribe(wildcard("health", namespace), on_health)
-    deadline = time.monotonic() + timeout_s
-    while not expected <= seen:
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"services not up: missing {sorted(expected - seen)}")
-        bus.pump(0.05)
 
 
 class _Stamped(msgspec.Struct):
@@ -96,17 +81,24 @@ def _pipeline(endpoint: str, scenario_path: Path, ticks: int, log_dir: Path) -> 
     namespace = f"bench/{uuid.uuid4().hex[:8]}"
     vehicle = next(v.id for v in scenario.vehicles if v.equipped)
     children = [spawn(f"{s}-{vehicle}", aca("service", s, "--vehicle", vehicle, "--scenario", str(scenario_path),
-                                            "--connect", endpoint, "--namespace", namespace), log_dir)
+                                            "--connect", endpoint, "--listen", loopback_endpoint(),
+                                            "--namespace", namespace), log_dir)
                 for s in PER_VEHICLE]
-    bus = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    bus = ZenohBus(peer_config(endpoint))
     try:
-        _wait_health(bus, namespace, {(s, vehicle) for s in PER_VEHICLE}, 180.0)
+        if not wait_until_up(bus, namespace, {(s, vehicle) for s in PER_VEHICLE}, threading.Event(),
+                             timeout_s=180.0):
+            raise TimeoutError(f"services not up after 180 s; logs in {log_dir}")
         timed = _TimedBus(bus, namespace)
         node = Node(make_core("sim", scenario), timed, namespace)
         t0 = time.perf_counter()
-        node.start()
-        while node.state.tick < ticks:
-            bus.pump(1.0)
+        with bus.lock:
+            node.start()
+        while True:
+            with bus.lock:
+                if node.state.tick >= ticks:
+                    break
+            time.sleep(0.01)
         elapsed = time.perf_counter() - t0
         warm = timed.latency_us[len(timed.latency_us) // 10:]  # drop the first 10 %: caches, JIT
         return {"latency_us": _percentiles(warm), "lockstep_ticks_per_s": node.state.tick / elapsed}
@@ -120,25 +112,24 @@ def _floor(endpoint: str, payload: bytes, messages: int, log_dir: Path) -> dict:
     hop = [f"{namespace}/relay/{i}" for i in range(RELAYS + 1)]
     children = [spawn(f"relay-{i}", [sys.executable, "-m", "services.bench_pipeline", "relay", hop[i], hop[i + 1],
                                      endpoint], log_dir) for i in range(RELAYS)]
-    bus = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    bus = ZenohBus(peer_config(endpoint))
     try:
         got = threading.Event()
         bus.subscribe(hop[-1], lambda k, p: got.set())
         deadline = time.monotonic() + 60
-        while not got.is_set():  # until the chain is connected end to end
+        while not got.wait(0.2):  # until the chain is connected end to end
             if time.monotonic() > deadline:
                 raise TimeoutError("relay chain did not connect")
             bus.publish(hop[0], payload)
-            bus.pump(0.2)
-        bus.pump(0.5)
+        time.sleep(0.5)
         samples = []
         t_start = time.perf_counter()
         for _ in range(messages):
             got.clear()
             t0 = time.perf_counter()
             bus.publish(hop[0], payload)
-            while not got.is_set():
-                bus.pump(1.0)
+            if not got.wait(10.0):
+                raise TimeoutError("relay chain lost a message")
             samples.append((time.perf_counter() - t0) * 1e6)
         elapsed = time.perf_counter() - t_start
         return {"floor_us": _percentiles(samples[messages // 10:]), "floor_ticks_per_s": messages / elapsed}
@@ -178,11 +169,11 @@ def relay(source: str, target: str, endpoint: str) -> int:
     """Forward every payload on ``source`` to ``target`` unchanged, until SIGTERM."""
     stop = threading.Event()
     install_stop_handlers(stop)
-    bus = ZenohBus(zenoh_config(mode="client", connect=[endpoint]))
+    bus = ZenohBus(peer_config(endpoint))
     try:
         bus.subscribe(source, lambda k, p: bus.publish(target, p))
-        while not stop.is_set():
-            bus.pump(0.1)
+        while not stop.wait(0.5):
+            pass
     finally:
         bus.close()
     return 0

@@ -90,11 +90,13 @@ def cmd_demo(args) -> int:
 
 
 def _zenoh_config(args):
-    """Client of the router at --connect (default: local), or the --zenoh file as written."""
+    """The --zenoh file as written, else a client of the router at --connect (default: local);
+    with --listen, a peer listening there (peers then also talk directly)."""
     from services.runtime.zenoh_bus import DEFAULT_ROUTER, zenoh_config
 
     connect = [args.connect] if args.connect else (None if args.zenoh else [DEFAULT_ROUTER])
-    return zenoh_config(mode=None if args.zenoh else "client", connect=connect, file=args.zenoh)
+    mode = "peer" if args.listen else (None if args.zenoh else "client")
+    return zenoh_config(mode=mode, connect=connect, listen=[args.listen] if args.listen else None, file=args.zenoh)
 
 
 def cmd_service(args) -> int:
@@ -207,6 +209,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", required=True, help="scenario TOML file")
     s.add_argument("--zenoh", help="Zenoh JSON5 config file")
     s.add_argument("--connect", help="Zenoh endpoint to connect to (default: tcp/127.0.0.1:7447)")
+    s.add_argument("--listen", help="Zenoh endpoint to listen on: peer mode, direct links to other peers")
     s.add_argument("--namespace", default="aca", help="key-expression namespace (default: aca)")
     s.add_argument("--realtime", action="store_true", help="sim only: pace on the wall clock")
     s.set_defaults(func=cmd_service)

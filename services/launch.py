@@ -35,6 +35,21 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def loopback_endpoint() -> str:
+    """A Zenoh endpoint on a free loopback port."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def peer_config(router: str):
+    """Peer mode on a loopback port of its own, connected to ``router``.
+
+    Peers learn each other's endpoints from the router (gossip) and then
+    talk directly: one network leg per hop instead of two through the
+    router. Multicast scouting stays off.
+    """
+    return zenoh_config(mode="peer", connect=[router], listen=[loopback_endpoint()])
+
+
 def wait_for_port(port: int, deadline: float) -> None:
     while time.monotonic() < deadline:
         with socket.socket() as s:
@@ -101,12 +116,12 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
             connect = f"tcp/127.0.0.1:{port}"
             children.append(spawn("router", aca("router", "--listen", connect), log_dir))
             wait_for_port(port, time.monotonic() + 30.0)
-        bus = ZenohBus(zenoh_config(mode="client", connect=[connect]))
+        bus = ZenohBus(peer_config(connect))
         flight = Flight(scenario)
         Collector(flight, bus, namespace)
         for service, vehicle in instances(scenario):
             argv = aca("service", service, "--scenario", str(scenario_path), "--connect", connect,
-                       "--namespace", namespace)
+                       "--listen", loopback_endpoint(), "--namespace", namespace)
             if vehicle != WORLD:
                 argv += ["--vehicle", vehicle]
             if realtime:
@@ -116,20 +131,23 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
               file=log)
         started = time.monotonic()
         progress, last_count = time.monotonic(), 0
-        while not flight.complete():
-            bus.pump(0.1)
+        while True:
+            with bus.lock:
+                if flight.complete():
+                    return flight
+                count = len(flight.truths)
+            time.sleep(0.1)
             for c in children:
                 code = c.proc.poll()
                 if code is not None and not (c.name.startswith("sim-") and code == 0):
                     raise LaunchError(f"{c.name} exited with status {code} before the end of the run:\n{c.tail()}")
             now = time.monotonic()
-            if len(flight.truths) != last_count:
-                progress, last_count = now, len(flight.truths)
+            if count != last_count:
+                progress, last_count = now, count
             elif last_count == 0 and now - started > STARTUP_TIMEOUT_S:
                 raise LaunchError(f"no truth after {STARTUP_TIMEOUT_S:.0f} s: services did not come up")
             elif last_count and now - progress > stall_timeout_s:
                 raise LaunchError(f"no progress for {stall_timeout_s:.0f} s at {last_count} truth messages")
-        return flight
     finally:
         stop_all(children)
         if bus is not None:

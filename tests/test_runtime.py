@@ -1,6 +1,5 @@
 """The node runtime: key matching, the memory bus, the stamp join and rejects, the Zenoh bus."""
 
-import threading
 import time
 import uuid
 
@@ -110,10 +109,9 @@ def test_zenoh_bus_round_trip_on_loopback():
             a.publish(f"{ns}/x/{i % 3}", b"%d" % i)
         deadline = time.monotonic() + 10
         while len(got) < 100 and time.monotonic() < deadline:
-            b.pump(0.1)
+            time.sleep(0.05)
         assert [p for _, p in got] == [b"%d" % i for i in range(100)]
         assert got[4][0] == f"{ns}/x/1"
-        assert threading.current_thread() is threading.main_thread()
     finally:
         for bus in (a, b, router):
             bus.close()

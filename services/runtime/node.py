@@ -29,15 +29,19 @@ class Node:
 
     ``join=False`` (the real-time sim) only keeps the latest message of each
     slot; the shell then steps on its own clock with :meth:`run_step`.
+    ``on_input(slot, msg)`` is called with every decoded input (the shell's
+    latency measurement).
     """
 
-    def __init__(self, core: Core, bus: Bus, namespace: str, *, join: bool = True, log=sys.stderr):
+    def __init__(self, core: Core, bus: Bus, namespace: str, *, join: bool = True, on_input=None,
+                 log=sys.stderr):
         self.core = core
         self.bus = bus
         self.namespace = namespace
         self.state = core.state
         self.log = log
         self.join = join
+        self.on_input = on_input
         self._encoder = msgspec.json.Encoder()
         self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in {s.topic for s in core.inputs}}
         self._slot_of: dict[str, Slot] = {}
@@ -75,6 +79,8 @@ class Node:
             return
         stamp = msg.header.stamp_ns
         self.latest[slot] = msg
+        if self.on_input is not None:
+            self.on_input(slot, msg)
         if not self.join:
             return
         if stamp <= self.last_stamp:

@@ -1,11 +1,13 @@
 """The process loop of one service on Zenoh: readiness, pacing, health, shutdown.
 
-Only this shell sees the wall clock: for health once a second, for the
-real-time sim's pacing and for latency. In lockstep (the default) the sim
-starts once every expected service has said it is up (its first health
-message) and then steps whenever the commands of a tick are all in, so a
-distributed run is deterministic. SIGINT and SIGTERM stop the loop; the
-Zenoh session is always closed on the way out.
+Messages are handled on Zenoh's threads (see :class:`ZenohBus`); this loop,
+on the main thread, does what the wall clock drives and takes the bus lock
+whenever it touches the node. Only this shell sees the wall clock: health
+once a second, the real-time sim's pacing and its latency figures. In
+lockstep (the default) the sim starts once every expected service has said
+it is up (its first health message) and then steps whenever the commands
+of a tick are all in, so a distributed run is deterministic. SIGINT and
+SIGTERM stop the loop; the Zenoh session is always closed on the way out.
 """
 
 from __future__ import annotations
@@ -29,76 +31,92 @@ def install_stop_handlers(stop: threading.Event) -> None:
         signal.signal(sig, lambda *_: stop.set())
 
 
-def _percentile(values: list[float], q: float) -> float:
-    if not values:
-        return 0.0
+def percentile(values, q: float) -> float:
     ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else 0.0
+
+
+class _Latency:
+    """Real-time sim: wall time from a tick's truths going out to each of its commands coming in."""
+
+    def __init__(self):
+        self.sent: dict[int, float] = {}
+        self.samples_us: list[float] = []
+
+    def received(self, slot: Slot, msg) -> None:
+        sent = self.sent.get(msg.header.stamp_ns)
+        if sent is not None:
+            self.samples_us.append((time.perf_counter() - sent) * 1e6)
+
+
+def wait_until_up(bus: ZenohBus, namespace: str, expected: set, stop: threading.Event,
+                  beat=lambda: None, timeout_s: float = float("inf")) -> bool:
+    """Block until every expected (service, vehicle) has published health; False on stop or timeout."""
+    seen: set[tuple[str, str]] = set()
+
+    def on_health(k: str, _payload: bytes) -> None:
+        parts = split_key(k, namespace)
+        seen.add((parts.parts["service"], parts.vehicle))
+
+    bus.subscribe(wildcard("health", namespace), on_health)
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set() and time.monotonic() < deadline:
+        with bus.lock:
+            if expected <= seen:
+                return True
+        stop.wait(0.02)
+        beat()
+    return False
 
 
 def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str, str]] = frozenset(),
           realtime: bool = False, dt_ns: int = 0, stop: threading.Event | None = None,
           log=sys.stderr) -> int:
-    """Run ``core`` until stopped (or, for the sim, until its last tick); the exit status."""
+    """Run ``core`` until stopped (the sim: until its last tick); the exit status."""
     stop = stop or threading.Event()
-    node = Node(core, bus, namespace, join=not (realtime and core.start is not None), log=log)
-    latency_us: list[float] = []
-    published_at: dict[int, float] = {}
-    measured: set[tuple[Slot, int]] = set()
+    source = core.start is not None
+    paced = realtime and source
+    latency = _Latency()
+    node = Node(core, bus, namespace, join=not paced, on_input=latency.received if paced else None, log=log)
+    next_health = [0.0]
 
-    def measure_latency() -> None:
-        """Real-time sim: truth publication to the receipt of each command of that tick."""
-        now = time.perf_counter()
-        for slot, msg in node.latest.items():
-            stamp = msg.header.stamp_ns
-            if (slot, stamp) not in measured and stamp in published_at:
-                measured.add((slot, stamp))
-                latency_us.append((now - published_at[stamp]) * 1e6)
-
-    def health() -> None:
-        node.publish_health(latency_p50_us=_percentile(latency_us, 0.5), latency_p99_us=_percentile(latency_us, 0.99))
+    def beat(force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now >= next_health[0]:
+            next_health[0] = now + HEALTH_PERIOD_S
+            with bus.lock:
+                node.publish_health(latency_p50_us=percentile(latency.samples_us, 0.5),
+                                    latency_p99_us=percentile(latency.samples_us, 0.99))
 
     try:
-        health()
-        next_health = time.monotonic() + HEALTH_PERIOD_S
-        if core.start is not None:
-            seen: set[tuple[str, str]] = set()
-
-            def on_health(k: str, _payload: bytes) -> None:
-                parts = split_key(k, namespace)
-                seen.add((parts.parts["service"], parts.vehicle))
-
-            bus.subscribe(wildcard("health", namespace), on_health)
-            while not stop.is_set() and not wait_for <= seen:
-                bus.pump(0.05)
-                if time.monotonic() >= next_health:
-                    health()
-                    next_health += HEALTH_PERIOD_S
-            if stop.is_set():
+        beat(force=True)
+        if source:
+            if not wait_until_up(bus, namespace, set(wait_for), stop, beat):
                 return 0
-            node.start()
-            published_at[node.state.tick * dt_ns] = time.perf_counter()
+            with bus.lock:
+                node.start()
+                latency.sent[node.state.tick * dt_ns] = time.perf_counter()
         next_tick = time.perf_counter() + dt_ns * 1e-9
         finished_at = None
         while not stop.is_set():
-            timeout = 0.05
-            if realtime and core.start is not None and finished_at is None:
-                timeout = max(0.0, min(timeout, next_tick - time.perf_counter()))
-            if bus.pump(timeout) and realtime:
-                measure_latency()
-            now = time.perf_counter()
-            if realtime and core.start is not None and finished_at is None and now >= next_tick:
-                node.run_step(dict(node.latest))
-                published_at[node.state.tick * dt_ns] = time.perf_counter()
-                next_tick += dt_ns * 1e-9
-            if time.monotonic() >= next_health:
-                health()
-                next_health += HEALTH_PERIOD_S
-            if core.start is not None and node.done():
-                finished_at = finished_at or time.monotonic()
-                if time.monotonic() - finished_at >= LINGER_S:
-                    health()
-                    break
+            if paced and finished_at is None:
+                stop.wait(max(0.0, min(0.05, next_tick - time.perf_counter())))
+                if time.perf_counter() >= next_tick:
+                    with bus.lock:
+                        node.run_step(dict(node.latest))
+                        latency.sent[node.state.tick * dt_ns] = time.perf_counter()
+                    next_tick += dt_ns * 1e-9
+            else:
+                stop.wait(0.05)
+            beat()
+            if source:
+                with bus.lock:
+                    done = node.done()
+                if done:
+                    finished_at = finished_at or time.monotonic()
+                    if time.monotonic() - finished_at >= LINGER_S:
+                        beat(force=True)
+                        break
         return 0
     finally:
         bus.close()

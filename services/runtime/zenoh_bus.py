@@ -1,16 +1,13 @@
 """The Zenoh transport of the bus protocol.
 
-Zenoh calls subscriber callbacks on its own threads; :class:`ZenohBus`
-queues every sample and :meth:`ZenohBus.pump` hands them to the node's
-callbacks on the calling thread, one at a time, so a node's state is only
-ever touched by one thread. Publishers are declared once per key, with
-blocking congestion control: lockstep must never lose a message.
+Publishers are declared once per key, with blocking congestion control:
+lockstep must never lose a message.
 """
 
 from __future__ import annotations
 
 import json
-import queue
+import threading
 from pathlib import Path
 
 import zenoh
@@ -43,48 +40,45 @@ def zenoh_config(*, mode: str | None = "client", connect: list[str] | None = Non
 
 
 class ZenohBus:
-    """A Zenoh session behind the bus protocol; callbacks run in :meth:`pump`."""
+    """A Zenoh session behind the bus protocol.
+
+    Callbacks run on Zenoh's receive threads, one at a time under
+    :attr:`lock`, so a node's state is never touched by two threads at once
+    and a message is handled with no hand-off to another thread. Code on
+    other threads that touches the same state (health, a launcher checking
+    progress) takes :attr:`lock` too, and polls rather than waits to be
+    woken: a wake-up per message would cost every hop a context switch.
+    """
 
     def __init__(self, config: zenoh.Config):
         self.session = zenoh.open(config)
+        self.lock = threading.RLock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers = []
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
 
     def publish(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
             self._publishers[key] = pub
         pub.put(payload)
 
     def subscribe(self, pattern: str, callback: Callback) -> None:
-        q = self._queue
+        lock = self.lock
 
         def on_sample(sample: zenoh.Sample) -> None:
-            q.put((callback, str(sample.key_expr), sample.payload.to_bytes()))
+            k, payload = str(sample.key_expr), sample.payload.to_bytes()
+            with lock:
+                callback(k, payload)
 
         self._subscribers.append(self.session.declare_subscriber(pattern, on_sample))
 
-    def pump(self, timeout: float) -> bool:
-        """Deliver the queued samples, waiting up to ``timeout`` s for the first; True if any."""
-        try:
-            callback, k, payload = self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return False
-        callback(k, payload)
-        while True:
-            try:
-                callback, k, payload = self._queue.get_nowait()
-            except queue.Empty:
-                return True
-            callback(k, payload)
-
     def close(self) -> None:
-        for sub in self._subscribers:
-            sub.undeclare()
-        for pub in self._publishers.values():
-            pub.undeclare()
-        self._subscribers.clear()
-        self._publishers.clear()
+        with self.lock:
+            for sub in self._subscribers:
+                sub.undeclare()
+            for pub in self._publishers.values():
+                pub.undeclare()
+            self._subscribers.clear()
+            self._publishers.clear()
         self.session.close()

@@ -315,8 +315,10 @@ def load_scenario(path_or_text: "str | bytes | os.PathLike[str]") -> Scenario:
 
     A ``pathlib.Path``/``os.PathLike`` is always a file; ``bytes`` are always
     TOML text; a ``str`` is TOML text if it contains a newline or ``=``,
-    otherwise a file path. Raises :class:`ScenarioError` (a ``ValueError``)
-    whose message names the source and the offending field.
+    otherwise a file path. A file named ``*.json`` is the same Struct in
+    JSON (what replay writes after applying overrides). Raises
+    :class:`ScenarioError` (a ``ValueError``) whose message names the source
+    and the offending field.
     """
     if isinstance(path_or_text, os.PathLike):
         source = os.fspath(path_or_text)
@@ -333,8 +335,9 @@ def load_scenario(path_or_text: "str | bytes | os.PathLike[str]") -> Scenario:
         raise TypeError(
             f"load_scenario expects a path, str or bytes, got {type(path_or_text).__name__}"
         )
+    decode = msgspec.json.decode if source.endswith(".json") else msgspec.toml.decode
     try:
-        return msgspec.toml.decode(data, type=Scenario)
+        return decode(data, type=Scenario)
     except msgspec.ValidationError as exc:
         raise ScenarioError(f"{source}: invalid scenario: {exc}") from None
     except msgspec.DecodeError as exc:

@@ -158,6 +158,34 @@ def cmd_up(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    """Rerun a recording's services from a stage and compare every output, byte for byte."""
+    from services.replay import ReplayError, replay
+
+    overrides = [o for item in args.config or [] for o in item.split(",") if o]
+    try:
+        report = replay(args.file, stage=args.stage, overrides=overrides, in_process=args.in_process,
+                        record=args.record)
+    except ReplayError as exc:
+        print(f"aca replay: {exc}", file=sys.stderr)
+        return 2
+    result = report.to_dict()
+    print(f"compared {result['compared']} output messages: {result['identical']} identical"
+          + (f", {result['missing']} not reproduced" if result["missing"] else "")
+          + (f", {result['not_recorded']} beyond the recording" if result["not_recorded"] else ""))
+    d = result["first_divergence"]
+    if d:
+        print(f"first divergence: {d['topic']} of {d['vehicle']} at t = {d['stamp_ns'] * 1e-9:.2f} s "
+              f"(stamp {d['stamp_ns']}, seq {d.get('seq')}): {d['field']}")
+    else:
+        print("replay identical to the recording")
+    if args.json:
+        print(json.dumps(result))
+    if overrides:
+        return 0  # a divergence was asked for: it is the result
+    return 0 if report.identical_run else 1
+
+
 def cmd_bench(args) -> int:
     if args.suite == "pipeline":
         from services.bench_pipeline import bench_pipeline
@@ -202,6 +230,17 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime", action="store_true", help="pace the sim on the wall clock instead of lockstep")
     s.add_argument("--out", help="write summary.json, trajectory.csv, figures and logs here")
     s.set_defaults(func=cmd_up)
+
+    s = sub.add_parser("replay", help="rerun a recording's services and compare every output")
+    s.add_argument("file", help="MCAP recording")
+    s.add_argument("--from", dest="stage", default="truth", choices=["truth", "detections", "tracks", "assessment"],
+                   help="recorded stage to feed (default: truth, so perception onward reruns)")
+    s.add_argument("--config", action="append", metavar="OVERRIDES",
+                   help="scenario overrides, e.g. reserve.extra_m=50 (comma-separated or repeated)")
+    s.add_argument("--in-process", action="store_true", help="run the services on the memory bus")
+    s.add_argument("--record", metavar="OUT.mcap", help="record the replay")
+    s.add_argument("--json", action="store_true", help="also print the report as JSON")
+    s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("service", help="run one service of one vehicle in this process")
     s.add_argument("name", choices=["sim", "perception", "estimation", "conflict", "avoidance"])

@@ -19,6 +19,7 @@ from typing import Mapping, NamedTuple
 
 from msgspec import Struct
 
+from schemas.foxglove import Log, SceneUpdate
 from schemas.health import Health
 from schemas.messages import (
     AvoidanceCommand,
@@ -134,6 +135,8 @@ TOPICS: Mapping[str, Topic] = MappingProxyType(
             Topic("assessment", "conflict/assessment", ConflictAssessment),
             Topic("command", "avoidance/command", AvoidanceCommand),
             Topic("health", "health", Health, parts=("service",)),
+            Topic("viz_scene", "viz/scene", SceneUpdate),
+            Topic("viz_log", "viz/log", Log),
         )
     }
 )

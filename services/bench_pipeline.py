@@ -25,8 +25,8 @@ from pathlib import Path
 
 import msgspec
 
-from schemas import Header, load_scenario
-from services.graph import PER_VEHICLE, make_core
+from schemas import load_scenario, stamp_of
+from services.graph import PIPELINE, make_core
 from services.launch import aca, free_port, loopback_endpoint, peer_config, spawn, stop_all, wait_for_port
 from services.runtime.node import Node
 from services.runtime.serve import install_stop_handlers, wait_until_up
@@ -41,15 +41,6 @@ def _percentiles(samples_us: list[float]) -> dict:
     return {"p50": ordered[len(ordered) // 2], "p99": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]}
 
 
-class _Stamped(msgspec.Struct):
-    """Just the stamp of any message: decoded without the rest."""
-
-    header: Header
-
-
-_STAMP = msgspec.json.Decoder(_Stamped)
-
-
 class _TimedBus:
     """The sim's bus, noting when each tick's truths go out and when its command comes back."""
 
@@ -61,11 +52,11 @@ class _TimedBus:
     def publish(self, k: str, payload: bytes) -> None:
         self.bus.publish(k, payload)
         if "/truth/" in k:
-            self.sent.setdefault(_STAMP.decode(payload).header.stamp_ns, time.perf_counter())
+            self.sent.setdefault(stamp_of(payload)[0], time.perf_counter())
 
     def subscribe(self, pattern, callback) -> None:
         def timed(k: str, payload: bytes) -> None:
-            stamp = _STAMP.decode(payload).header.stamp_ns
+            stamp = stamp_of(payload)[0]
             if stamp in self.sent:
                 self.latency_us.append((time.perf_counter() - self.sent[stamp]) * 1e6)
             callback(k, payload)
@@ -83,10 +74,10 @@ def _pipeline(endpoint: str, scenario_path: Path, ticks: int, log_dir: Path) -> 
     children = [spawn(f"{s}-{vehicle}", aca("service", s, "--vehicle", vehicle, "--scenario", str(scenario_path),
                                             "--connect", endpoint, "--listen", loopback_endpoint(),
                                             "--namespace", namespace), log_dir)
-                for s in PER_VEHICLE]
+                for s in PIPELINE]
     bus = ZenohBus(peer_config(endpoint))
     try:
-        if not wait_until_up(bus, namespace, {(s, vehicle) for s in PER_VEHICLE}, threading.Event(),
+        if not wait_until_up(bus, namespace, {(s, vehicle) for s in PIPELINE}, threading.Event(),
                              timeout_s=180.0):
             raise TimeoutError(f"services not up after 180 s; logs in {log_dir}")
         timed = _TimedBus(bus, namespace)

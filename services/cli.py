@@ -107,15 +107,27 @@ def cmd_service(args) -> int:
     from services.runtime.serve import install_stop_handlers, serve
     from services.runtime.zenoh_bus import ZenohBus
 
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    if args.name == "recorder":
+        from services.recorder import record
+
+        if not args.out:
+            sys.exit("aca service recorder: --out FILE.mcap is required")
+        config = {"connect": args.connect or "", "listen": args.listen or "", "zenoh": args.zenoh or ""}
+        return record(lambda: ZenohBus(_zenoh_config(args)), args.namespace, args.out,
+                      scenario_path=args.scenario, stop=stop, config=config)
+    if not args.scenario:
+        sys.exit(f"aca service {args.name}: --scenario FILE is required")
     scenario = _load(args.scenario)
     vehicle = args.vehicle or WORLD
     try:
         core = make_core(args.name, scenario, vehicle)
     except ValueError as exc:
         sys.exit(f"aca service: {exc}")
-    stop = threading.Event()
-    install_stop_handlers(stop)
     wait_for = set(instances(scenario)) - {("sim", WORLD)} if args.name == "sim" else set()
+    if args.name == "sim" and args.wait_recorder:
+        wait_for.add(("recorder", WORLD))
     return serve(core, ZenohBus(_zenoh_config(args)), args.namespace, wait_for=wait_for,
                  realtime=args.realtime, dt_ns=round(scenario.dt_s * 1e9), stop=stop)
 
@@ -147,7 +159,7 @@ def cmd_up(args) -> int:
 
     try:
         flight = up(args.scenario, connect=args.connect, namespace=args.namespace, realtime=args.realtime,
-                    out=Path(args.out) if args.out else None)
+                    out=Path(args.out) if args.out else None, record=args.record)
     except LaunchError as exc:
         print(f"aca up: FAILED: {exc}", file=sys.stderr)
         return 1
@@ -155,6 +167,22 @@ def cmd_up(args) -> int:
         summary = write_report(Path(args.out), flight.scenario, flight.truths, flight.consumed_commands())
         print(json.dumps(summary, indent=2))
         return 1 if summary["loss_of_separation"] else 0
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    """Channels, schemas, counts, time span and metadata of a recording; or rebuild a damaged one."""
+    from services.inspect import RecordingError, format_table, inspect, recover
+
+    try:
+        if args.recover:
+            result = recover(args.file, args.recover)
+            print(json.dumps(result, indent=2))
+            return 0
+        print(format_table(inspect(args.file)))
+    except RecordingError as exc:
+        print(f"aca inspect: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -229,7 +257,13 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--namespace", default="aca", help="key-expression namespace (default: aca)")
     s.add_argument("--realtime", action="store_true", help="pace the sim on the wall clock instead of lockstep")
     s.add_argument("--out", help="write summary.json, trajectory.csv, figures and logs here")
+    s.add_argument("--record", metavar="FILE.mcap", help="record every message of the run")
     s.set_defaults(func=cmd_up)
+
+    s = sub.add_parser("inspect", help="what a recording holds; --recover rebuilds one whose recorder was killed")
+    s.add_argument("file", help="MCAP recording")
+    s.add_argument("--recover", metavar="OUT.mcap", help="write the recoverable part of FILE as a valid recording")
+    s.set_defaults(func=cmd_inspect)
 
     s = sub.add_parser("replay", help="rerun a recording's services and compare every output")
     s.add_argument("file", help="MCAP recording")
@@ -243,9 +277,11 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("service", help="run one service of one vehicle in this process")
-    s.add_argument("name", choices=["sim", "perception", "estimation", "conflict", "avoidance"])
-    s.add_argument("--vehicle", help="the equipped vehicle this service belongs to (not for sim)")
-    s.add_argument("--scenario", required=True, help="scenario TOML file")
+    s.add_argument("name", choices=["sim", "perception", "estimation", "conflict", "avoidance", "viz", "recorder"])
+    s.add_argument("--vehicle", help="the equipped vehicle this service belongs to (not for sim, recorder)")
+    s.add_argument("--scenario", help="scenario TOML file (the recorder attaches it to the recording)")
+    s.add_argument("--out", help="recorder only: the MCAP file to write")
+    s.add_argument("--wait-recorder", action="store_true", help="sim only: start once a recorder listens too")
     s.add_argument("--zenoh", help="Zenoh JSON5 config file")
     s.add_argument("--connect", help="Zenoh endpoint to connect to (default: tcp/127.0.0.1:7447)")
     s.add_argument("--listen", help="Zenoh endpoint to listen on: peer mode, direct links to other peers")

@@ -12,6 +12,10 @@ Per equipped vehicle V (``own`` = V, ``all`` = every vehicle)::
     truth[V], tracks[V]          -> conflict[V]   -> assessment[V]
     truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V]
     command[every equipped]      -> sim           -> truth[all] (next tick)
+    truth[all], tracks[V], assessment[V], command[V] -> viz[V] -> viz_scene[V], viz_log[V]
+
+``viz`` only watches: nothing waits for it, and ``viz_log`` is published on
+the ticks with an event only (``optional_outputs``).
 
 Each stage keeps the stamp of its inputs, so a node fires when it holds one
 message of every slot for the same stamp (see :mod:`services.runtime.node`).
@@ -28,11 +32,14 @@ from services.conflict import step as conflict
 from services.estimation import step as estimation
 from services.perception import step as perception
 from services.sim import step as sim
+from services.viz import step as viz
 
 WORLD = "world"
 """The vehicle chunk of services that belong to no vehicle (the sim)."""
 
-PER_VEHICLE = ("perception", "estimation", "conflict", "avoidance")
+PIPELINE = ("perception", "estimation", "conflict", "avoidance")
+"""The per-vehicle services on the avoidance loop (the sim waits for their commands)."""
+PER_VEHICLE = (*PIPELINE, "viz")
 SERVICES = ("sim", *PER_VEHICLE)
 
 
@@ -63,6 +70,7 @@ class Core:
     step: Callable[[Any, dict[Slot, Any]], tuple[Any, Outputs]]
     start: Callable[[Any], tuple[Any, Outputs]] | None = None
     done: Callable[[Any], bool] = field(default=lambda state: False)
+    optional_outputs: tuple[str, ...] = ()
 
 
 def equipped(scenario: Scenario) -> list[str]:
@@ -139,16 +147,31 @@ def _avoidance(scenario: Scenario, vehicle: str) -> Core:
     return Core("avoidance", vehicle, slots, ("command",), avoidance.AvoidanceState(), step)
 
 
+def _viz(scenario: Scenario, vehicle: str, **overrides) -> Core:
+    cfg = viz.VizConfig.from_scenario(scenario, vehicle, **overrides)
+    truth_slots = tuple(Slot("truth", v) for v in cfg.vehicles)
+    own_slots = (Slot("tracks", vehicle), Slot("assessment", vehicle), Slot("command", vehicle))
+    scene_slot, log_slot = Slot("viz_scene", vehicle), Slot("viz_log", vehicle)
+
+    def step(state, inputs):
+        state, scene, log = viz.step(state, [inputs[s] for s in truth_slots], *(inputs[s] for s in own_slots), cfg)
+        # The log first: whoever waits for the scene then has the log of that tick too.
+        return state, ([(log_slot, log)] if log is not None else []) + [(scene_slot, scene)]
+
+    return Core("viz", vehicle, (*truth_slots, *own_slots), ("viz_scene", "viz_log"), viz.VizState(), step,
+                optional_outputs=("viz_log",))
+
+
 _FACTORIES = {"perception": _perception, "estimation": _estimation, "conflict": _conflict,
-              "avoidance": _avoidance}
+              "avoidance": _avoidance, "viz": _viz}
 
 
-def make_core(service: str, scenario: Scenario, vehicle: str = WORLD) -> Core:
-    """The core of ``service`` for ``vehicle`` (the sim takes no vehicle)."""
+def make_core(service: str, scenario: Scenario, vehicle: str = WORLD, **overrides) -> Core:
+    """The core of ``service`` for ``vehicle`` (the sim takes no vehicle); ``overrides`` tune viz."""
     if service == "sim":
         return _sim(scenario)
     if service not in _FACTORIES:
         raise ValueError(f"unknown service {service!r}; one of {', '.join(SERVICES)}")
     if vehicle not in equipped(scenario):
         raise ValueError(f"{service}: vehicle {vehicle!r} is not an equipped vehicle of {scenario.name!r}")
-    return _FACTORIES[service](scenario, vehicle)
+    return _FACTORIES[service](scenario, vehicle, **overrides)

@@ -88,8 +88,15 @@ def spawn(name: str, argv: list[str], log_dir: Path) -> Child:
     return Child(name, proc, log)
 
 
-def stop_all(children: list[Child]) -> None:
-    """SIGTERM every child, then SIGKILL what is still there after the grace period."""
+def stop_all(children: list[Child], last: str | None = "recorder") -> None:
+    """SIGTERM every child (``last`` once the others are gone), then SIGKILL what is still there."""
+    first = [c for c in children if c.name != last]
+    _terminate(first)
+    time.sleep(0.3 if len(first) < len(children) else 0.0)  # the last messages reach the recorder
+    _terminate([c for c in children if c.name == last])
+
+
+def _terminate(children: list[Child]) -> None:
     for c in children:
         if c.proc.poll() is None:
             c.proc.send_signal(signal.SIGTERM)
@@ -103,7 +110,8 @@ def stop_all(children: list[Child]) -> None:
 
 
 def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca", realtime: bool = False,
-       out: Path | None = None, stall_timeout_s: float = 30.0, log=sys.stderr) -> Flight:
+       out: Path | None = None, record: str | Path | None = None, stall_timeout_s: float = 30.0,
+       log=sys.stderr) -> Flight:
     """Run the scenario across processes to its last tick; the collected Flight (LaunchError on failure)."""
     scenario = load_scenario(Path(scenario_path))
     log_dir = Path(out) / "logs" if out else Path(tempfile.mkdtemp(prefix="aca-up-"))
@@ -119,6 +127,11 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
         bus = ZenohBus(peer_config(connect))
         flight = Flight(scenario)
         Collector(flight, bus, namespace)
+        recorder = None
+        if record:
+            recorder = spawn("recorder", aca("service", "recorder", "--out", str(record), "--scenario",
+                                             str(scenario_path), "--connect", connect, "--listen",
+                                             loopback_endpoint(), "--namespace", namespace), log_dir)
         for service, vehicle in instances(scenario):
             argv = aca("service", service, "--scenario", str(scenario_path), "--connect", connect,
                        "--listen", loopback_endpoint(), "--namespace", namespace)
@@ -126,7 +139,11 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
                 argv += ["--vehicle", vehicle]
             if realtime:
                 argv.append("--realtime")
+            if service == "sim" and record:
+                argv.append("--wait-recorder")
             children.append(spawn(f"{service}-{vehicle}", argv, log_dir))
+        if recorder is not None:
+            children.append(recorder)  # stopped last, once the services have said everything
         print(f"aca up: {len(children)} processes, namespace {namespace!r}, router {connect}, logs in {log_dir}",
               file=log)
         started = time.monotonic()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import msgspec
 
-from schemas import Scenario, key, split_key
+from schemas import Scenario, key, split_key, stamp_of
 from services.graph import Core, Slot, instances, make_core
 
 STAGES = ("truth", "detections", "tracks", "assessment")
@@ -160,19 +160,9 @@ class _Outputs:
 
     def handle(self, k: str, payload: bytes) -> None:
         parts = split_key(k, self.namespace)
-        stamp = msgspec.json.decode(payload, type=_Stamped).header.stamp_ns
-        ident = (parts.topic.name, parts.vehicle, stamp)
+        ident = (parts.topic.name, parts.vehicle, stamp_of(payload)[0])
         self.got[ident] = payload
         self.order.append(ident)
-
-
-class _Header(msgspec.Struct):
-    stamp_ns: int
-    seq: int = 0
-
-
-class _Stamped(msgspec.Struct):
-    header: _Header
 
 
 def _compare(recorded: list[tuple[tuple[str, str, int], bytes]], replayed: _Outputs) -> Report:
@@ -219,16 +209,43 @@ def replay(path: str | Path, *, stage: str = "truth", overrides: list[str] = (),
         if topic in fed:
             inputs.setdefault(log_time, []).append((topic, parts.vehicle, data))
         elif topic in outputs_topics:
-            stamp = msgspec.json.decode(data, type=_Stamped).header.stamp_ns
-            recorded_outputs.append(((topic, parts.vehicle, stamp), data))
+            recorded_outputs.append(((topic, parts.vehicle, log_time), data))
     if not inputs:
         raise ReplayError(f"{path}: no recorded {', '.join(sorted(fed))} messages to replay from")
-    expected = {(t, c.vehicle) for c in cores for t in c.outputs}
+    produced = {(t, c.vehicle) for c in cores for t in c.outputs}
+    expected = {(t, c.vehicle) for c in cores for t in c.outputs if t not in c.optional_outputs}
     namespace = f"replay/{uuid.uuid4().hex[:8]}"
     replayed = _Outputs(namespace)
     runner = _run_in_process if in_process else _run_distributed
-    runner(scenario, cores, inputs, expected, replayed, namespace, record)
+    runner(scenario, cores, inputs, produced, expected, replayed, namespace)
+    if record:
+        _write_replay(record, rec, inputs, replayed, list(overrides), stage)
     return _compare(recorded_outputs, replayed)
+
+
+def _write_replay(path, rec: Recording, inputs, replayed: _Outputs, overrides: list[str], stage: str) -> None:
+    """The replay as a recording of its own: each stamp's fed inputs, then what the services answered.
+
+    Keys are those of the original namespace, so the file reads, inspects and
+    replays like the original.
+    """
+    from services.recorder import RecordingWriter
+
+    by_stamp: dict[int, list[tuple[str, str, int]]] = {}
+    for ident in replayed.order:
+        by_stamp.setdefault(ident[2], []).append(ident)
+    with open(path, "wb") as f:
+        writer = RecordingWriter(f, rec.namespace)
+        writer.start()
+        writer.add_attachment(rec.path.stem + ".toml", "application/toml", rec.scenario_text.encode(), log_time=0)
+        writer.add_metadata("aca", {"namespace": rec.namespace, "replay_of": str(rec.path), "from": stage,
+                                    "overrides": ",".join(overrides)})
+        for stamp in sorted(inputs):
+            for topic, vehicle, data in inputs[stamp]:
+                writer.write(key(topic, vehicle, rec.namespace), data, stamp)
+            for topic, vehicle, _ in by_stamp.get(stamp, []):
+                writer.write(key(topic, vehicle, rec.namespace), replayed.got[(topic, vehicle, stamp)], stamp)
+        writer.finish()
 
 
 def _feed(publish, inputs, expected, replayed, namespace, wait) -> None:
@@ -239,12 +256,12 @@ def _feed(publish, inputs, expected, replayed, namespace, wait) -> None:
         wait(lambda: all((t, v, stamp) in replayed.got for t, v in expected), stamp)
 
 
-def _run_in_process(scenario, cores, inputs, expected, replayed, namespace, record) -> None:
+def _run_in_process(scenario, cores, inputs, produced, expected, replayed, namespace) -> None:
     from services.runtime.bus import MemoryBus
     from services.runtime.node import Node
 
     bus = MemoryBus()
-    for t, v in sorted(expected):
+    for t, v in sorted(produced):
         bus.subscribe(key(t, v, namespace), replayed.handle)
     for core in cores:
         Node(core, bus, namespace)
@@ -256,7 +273,7 @@ def _run_in_process(scenario, cores, inputs, expected, replayed, namespace, reco
     _feed(bus.publish, inputs, expected, replayed, namespace, wait)
 
 
-def _run_distributed(scenario, cores, inputs, expected, replayed, namespace, record) -> None:
+def _run_distributed(scenario, cores, inputs, produced, expected, replayed, namespace) -> None:
     import tempfile
 
     from services.launch import aca, free_port, peer_config, loopback_endpoint, spawn, stop_all, wait_for_port
@@ -277,7 +294,7 @@ def _run_distributed(scenario, cores, inputs, expected, replayed, namespace, rec
                        "--connect", router, "--listen", loopback_endpoint(), "--namespace", namespace)
             children.append(spawn(f"{core.service}-{core.vehicle}", argv, log_dir))
         bus = ZenohBus(peer_config(router))
-        for t, v in sorted(expected):
+        for t, v in sorted(produced):
             bus.subscribe(key(t, v, namespace), replayed.handle)
         if not wait_until_up(bus, namespace, {(c.service, c.vehicle) for c in cores}, threading.Event(),
                              timeout_s=180.0):

@@ -278,3 +278,28 @@ def test_gnn_assign_beats_greedy_nearest_first():
     assert ekf.gnn_assign(np.array([[2.0, 2.0], [2.0, 2.0]]), 11.345) == [(0, 0), (1, 1)]
     assert ekf.gnn_assign(np.zeros((0, 3)), 11.345) == [] and ekf.gnn_assign(np.zeros((2, 0)), 1.0) == []
     assert ekf.gnn_assign(np.array([[12.0]]), 11.345) == []
+
+
+@pytest.mark.parametrize("polar", [True, False])
+def test_tracker_kernels_equal_the_model_and_update_functions(polar):
+    rng = np.random.default_rng(RNG_SEED + 9)
+    o = np.array([10.0, -20.0, 5.0])
+    x = np.array([3000.0, 4000.0, 500.0, 10.0, -20.0, 1.0])
+    P = random_spd(rng, scale=30.0)
+    if polar:
+        z_hat, H = ekf.polar_measurement(x, o)
+        z, r, rows = z_hat + np.array([5.0, 1e-3, -1e-3]), np.array([25.0, 1e-6, 1e-6]), (1,)
+    else:
+        z_hat, H = ekf.cartesian_measurement(x, with_velocity=True)
+        z, r, rows = z_hat + rng.normal(size=6), np.full(6, 4.0), ()
+    x1, P1, nis = ekf.update(x, P, z, z_hat, H, np.diag(r), rows)
+    x2, P2 = np.empty(6), np.empty((6, 6))
+    assert ekf.measurement_update(x, P, z, r, o, polar, x2, P2)
+    assert np.array_equal(x1, x2) and np.array_equal(P1, P2)
+    assert ekf.measurement_distance2(x, P, z, r, o, polar) == nis
+    # a singular S is refused, not raised
+    z0 = np.zeros(3)
+    assert not ekf.measurement_update(x, np.zeros((6, 6)), z0, z0, o, False, x2, P2)
+    assert ekf.measurement_distance2(x, np.zeros((6, 6)), z0, z0, o, False) == math.inf
+    with pytest.raises(np.linalg.LinAlgError):
+        ekf.update(x, np.zeros((6, 6)), z0, z0, np.eye(3, 6), np.zeros((3, 3)), ())

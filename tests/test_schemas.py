@@ -7,6 +7,7 @@ import msgspec
 import msgspec.inspect as mi
 import pytest
 
+from schemas import foxglove as fx
 from schemas import (
     INPUT_TYPES,
     RECORDED_TYPES,
@@ -147,12 +148,23 @@ EXAMPLES = {
         step_p99_us=250.0,
         wall_ns=1_700_000_000_000_000_000,
     ),
+    fx.SceneUpdate: fx.SceneUpdate(
+        deletions=[fx.SceneEntityDeletion(timestamp=fx.Timestamp(sec=5, nsec=0), type=fx.DELETE_MATCHING_ID,
+                                          id="track/T1")],
+        entities=[fx.SceneEntity(
+            timestamp=fx.Timestamp(sec=5, nsec=50_000_000), frame_id="enu", id="own",
+            lifetime=fx.Duration(sec=0, nsec=0), frame_locked=False,
+            metadata=[fx.KeyValuePair(key="distance_m", value="812.5")],
+        )],
+    ),
+    fx.Log: fx.Log(timestamp=fx.Timestamp(sec=5, nsec=0), level=3, message="conflict predicted with T1",
+                   name="avoidance/uav2", file="", line=0),
 }
 
 
 def test_examples_cover_all_message_types():
     assert set(EXAMPLES) == set(RECORDED_TYPES)
-    assert len(RECORDED_TYPES) == 6
+    assert len(RECORDED_TYPES) == 8
 
 
 # --------------------------------------------------------------------------
@@ -163,7 +175,7 @@ def test_examples_cover_all_message_types():
 # untagged Structs. msgspec.inspect strips UnsetType from unions, so any
 # UnionType left is a real union (forbidden), as are None, Literal, enums,
 # tuples and Any.
-_SCALARS = (mi.IntType, mi.FloatType, mi.StrType, mi.BoolType)
+_SCALARS = (mi.IntType, mi.FloatType, mi.StrType, mi.BoolType, mi.BytesType)  # bytes: a base64 JSON string
 
 
 def _unwrap(t):
@@ -591,7 +603,7 @@ EXPECTED_KEYS = {
 
 
 def test_registry_contents():
-    assert set(TOPICS) == set(EXPECTED_KEYS) | {"health"}
+    assert set(TOPICS) == set(EXPECTED_KEYS) | {"health", "viz_scene", "viz_log"}
     assert {t.type for t in TOPICS.values()} == set(RECORDED_TYPES)
     assert TOPICS["health"].key("uav1", service="avoidance") == "aca/uav1/health/avoidance"
 

@@ -27,20 +27,29 @@ earliest reserve entry); the union of all cones is the multi-intruder issue.
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import msgspec
 import numpy as np
 
-from schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Tracks, VehicleState
-from services.kernels.guidance import guidance_commands
-from services.kernels.resolution import MODE_EMERGENCY, MODE_NONE, detect_and_resolve
+from schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Track, Tracks, VehicleState
+from services.kernels.geometry import detect_row
+from services.kernels.guidance import guidance_commands, guidance_row
+from services.kernels.resolution import MODE_EMERGENCY, MODE_NONE, resolve_row
 from services.kernels.route import planned_path, route_desired_velocity
 
 NOMINAL, AVOID, EMERGENCY, RETURN = "nominal", "avoid", "emergency", "return"
+HEADING_HOLD_SPEED_MPS = 1e-6
+"""Horizontal speed below which the guidance law holds the heading (its default)."""
 
 
-class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True):
-    """Everything the step needs about one equipped vehicle, in SI units."""
+class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
+    """Everything the step needs about one equipped vehicle, in SI units.
+
+    The constant parameters are checked once, at construction, by a dry run
+    of the kernels' public wrappers; the step then calls the kernels' row
+    functions, which do not check again (about 5 us per wrapper per tick).
+    """
 
     vehicle: str
     route: list[list[float]]
@@ -90,6 +99,28 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True):
             side_hold_rad=math.radians(gd.side_hold_deg),
         )
 
+    def __post_init__(self) -> None:
+        zero = np.zeros((1, 3))
+        route_desired_velocity(zero, zero, self.waypoints, len(self.route), 0, zero, self.cruise_speed_mps,
+                               self.route_lookahead_m, self.waypoint_acceptance_m)
+        tau, roll_max, roll_rate_max, q_max, heading_db, path_db, hold = self.guidance_params
+        guidance_commands(zero, zero, 0.0, self.dt_s, tau, roll_max, q_max, heading_db, path_db,
+                          roll_rate_max_radps=roll_rate_max, heading_hold_speed_mps=hold)
+
+    @cached_property
+    def waypoints(self) -> np.ndarray:
+        """``route`` as the ``(1, W, 3)`` array of the route kernel, built once."""
+        return np.asarray(self.route, dtype=np.float64).reshape(1, -1, 3)
+
+    @cached_property
+    def guidance_params(self) -> tuple[float, ...]:
+        """The constant arguments of :func:`guidance_row` after ``dt``, in its order.
+
+        The roll-rate limit is φ_max per second (the guidance law's default).
+        """
+        return (self.tau_s, self.roll_max_rad, self.roll_max_rad, self.pitch_rate_max_radps,
+                self.heading_deadband_rad, self.path_deadband_rad, HEADING_HOLD_SPEED_MPS)
+
 
 class AvoidanceState(msgspec.Struct, frozen=True, kw_only=True):
     """What the step remembers between ticks; ``leg_start`` is unset until the first state.
@@ -109,29 +140,56 @@ class AvoidanceState(msgspec.Struct, frozen=True, kw_only=True):
     side: list[float] = []
 
 
-def _assessed_tracks(tracks: Tracks, assessment: ConflictAssessment):
-    """Positions, velocities, reserves and ids of every assessed track.
+def _assessed_tracks(tracks: Tracks, assessment: ConflictAssessment) -> list[tuple[Track, float]]:
+    """Every assessed track with its reserve radius.
 
     Every track counts, not only those the assessment flags: the assessment
     judges the current velocity, the avoidance the desired one.
     """
     reserve_by_id = {a.track_id: a.reserve_m for a in assessment.assessments}
-    rows = [t for t in tracks.tracks if t.track_id in reserve_by_id]
-    if not rows:
-        return None
-    return (np.array([t.position for t in rows]), np.array([t.velocity for t in rows]),
-            np.array([reserve_by_id[t.track_id] for t in rows]), [t.track_id for t in rows])
+    return [(t, reserve_by_id[t.track_id]) for t in tracks.tracks if t.track_id in reserve_by_id]
 
 
-def _most_urgent(det, res, distance):
-    """Index of the row to fly: an emergency (nearest first), else the earliest reserve entry."""
-    mode = res.mode
-    emergency = np.flatnonzero(mode == MODE_EMERGENCY)
-    if emergency.size:
-        return int(emergency[np.argmin(distance[emergency])])
-    active = np.flatnonzero(mode != MODE_NONE)
-    if active.size:
-        return int(active[np.argmin(det.t_in_s[active])])
+def _norm(x: float, y: float, z: float) -> float:
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def _resolutions(state: AvoidanceState, p: list[float], v_d: list[float], threats, config: AvoidanceConfig):
+    """``(mode, distance, t_in, velocity)`` of every threat, resolved on the desired velocity ``v_d``.
+
+    Row kernels, one call per threat: a vehicle sees a handful of tracks, and
+    the batch wrappers' array handling would cost more than the geometry.
+    Once avoiding, each reserve is inflated by ``exit_margin`` (never beyond
+    the current distance): the hysteresis.
+    """
+    hint_row = next((k for k, (t, _) in enumerate(threats) if t.track_id == state.threat), -1)
+    inflate = state.mode in (AVOID, EMERGENCY)
+    rows = []
+    for k, (track, reserve) in enumerate(threats):
+        (pix, piy, piz), (vix, viy, viz) = track.position, track.velocity
+        rx, ry, rz = pix - p[0], piy - p[1], piz - p[2]
+        distance = _norm(rx, ry, rz)  # as the kernels compute it, bit for bit
+        if inflate:
+            reserve = max(reserve, min(reserve * (1.0 + config.exit_margin), distance))
+        t_in = detect_row(rx, ry, rz, v_d[0] - vix, v_d[1] - viy, v_d[2] - viz,
+                          reserve, config.lookahead_s, math.inf)[3]
+        side = state.side if k == hint_row else (0.0, 0.0, 0.0)
+        mode, vx, vy, vz = resolve_row(
+            p[0], p[1], p[2], v_d[0], v_d[1], v_d[2], pix, piy, piz, vix, viy, viz, reserve,
+            config.lookahead_s, config.speed_min_mps, config.speed_max_mps, config.side_hold_rad, *side,
+        )
+        rows.append((mode, distance, t_in, [vx, vy, vz]))
+    return rows
+
+
+def _most_urgent(rows) -> int | None:
+    """Index of the row to fly: an emergency (nearest first), else the earliest reserve entry; ties to the first."""
+    emergency = [k for k, row in enumerate(rows) if row[0] == MODE_EMERGENCY]
+    if emergency:
+        return min(emergency, key=lambda k: rows[k][1])
+    active = [k for k, row in enumerate(rows) if row[0] != MODE_NONE]
+    if active:
+        return min(active, key=lambda k: rows[k][2])
     return None
 
 
@@ -140,64 +198,48 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
     """One tick: the command for ``own`` given the latest tracks and their assessment."""
     stamp = own.header.stamp_ns
     dt = config.dt_s if state.last_stamp_ns < 0 else (stamp - state.last_stamp_ns) * 1e-9
-    p = np.asarray(own.position, dtype=np.float64)
-    v = np.asarray(own.velocity, dtype=np.float64)
-    leg_start = state.leg_start or own.position
-    wps = np.asarray(config.route, dtype=np.float64).reshape(1, -1, 3)
+    if not dt >= 0.0:  # the one guidance parameter that is not constant
+        raise ValueError("dt_s must be >= 0")
+    p, v = own.position, own.velocity
+    pv = np.array([p, v, state.leg_start or p], dtype=np.float64)
     route = route_desired_velocity(
-        p, v, wps, np.array([wps.shape[1]]), np.array([state.wp_index]), np.asarray(leg_start, dtype=np.float64),
+        pv[0:1], pv[1:2], config.waypoints, len(config.route), state.wp_index, pv[2:3],
         config.cruise_speed_mps, config.route_lookahead_m, config.waypoint_acceptance_m,
     )
-    v_d = route.v_desired[0]
+    v_d = route.v_desired[0].tolist()
     v_cmd, threat_id, mode, clear_s = v_d, None, state.mode, 0.0
     side_flown = state.side
 
     threats = _assessed_tracks(tracks, assessment)
-    chosen = None
-    if threats is not None:
-        p_i, v_i, reserve, ids = threats
-        distance = np.linalg.norm(p_i - p, axis=1)
-        if state.mode in (AVOID, EMERGENCY):
-            reserve = np.maximum(reserve, np.minimum(reserve * (1.0 + config.exit_margin), distance))
-        n = len(ids)
-        side = np.zeros((n, 3))
-        if state.threat in ids:
-            side[ids.index(state.threat)] = state.side
-        det, res = detect_and_resolve(
-            np.broadcast_to(p, (n, 3)), np.broadcast_to(v_d, (n, 3)), p_i, v_i, reserve,
-            config.lookahead_s, reserve, np.inf, config.speed_min_mps, config.speed_max_mps,
-            special_tol_rad=config.side_hold_rad, side_hint=side,
-        )
-        chosen = _most_urgent(det, res, distance)
-        if chosen is not None:
-            v_cmd, threat_id = res.velocity[chosen].copy(), ids[chosen]
-            mode = EMERGENCY if res.mode[chosen] == MODE_EMERGENCY else AVOID
-            side_flown = [float(c) for c in v_cmd - v_i[chosen]]
-    if chosen is None:
+    rows = _resolutions(state, p, v_d, threats, config)
+    chosen = _most_urgent(rows)
+    if chosen is not None:
+        res_mode, _, _, v_cmd = rows[chosen]
+        threat = threats[chosen][0]
+        threat_id = threat.track_id
+        mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID
+        side_flown = [c - ci for c, ci in zip(v_cmd, threat.velocity)]
+    else:
         if state.mode in (AVOID, EMERGENCY):
             clear_s = state.clear_s + dt
             mode = RETURN if clear_s >= config.hold_s else AVOID
         if mode in (RETURN, NOMINAL) and route.cross_track_m[0] < config.rejoin_cross_track_m:
             mode = NOMINAL
 
-    cmd = guidance_commands(
-        v, v_cmd, state.roll_cmd_rad, dt, config.tau_s, config.roll_max_rad, config.pitch_rate_max_radps,
-        config.heading_deadband_rad, config.path_deadband_rad,
-    )
-    roll, q, speed_cmd = float(cmd.roll_cmd_rad[0]), float(cmd.pitch_rate_cmd_radps[0]), float(cmd.speed_cmd_mps[0])
+    roll, q, speed_cmd = guidance_row(*v, *v_cmd, state.roll_cmd_rad, dt, *config.guidance_params)
     speed_cmd = min(max(speed_cmd, config.speed_min_mps), config.speed_max_mps)
-    lead_s = config.route_lookahead_m / max(float(np.linalg.norm(v_cmd)), 1.0)
+    lead_s = config.route_lookahead_m / max(_norm(*v_cmd), 1.0)
     extra = {} if threat_id is None else {"threat_track_id": threat_id}
     out = AvoidanceCommand(
         header=Header(stamp_ns=stamp, seq=state.seq, source="avoidance"),
-        vehicle=own.vehicle, mode=mode, velocity=[float(c) for c in v_cmd],
+        vehicle=own.vehicle, mode=mode, velocity=list(v_cmd),
         roll_cmd_rad=roll, pitch_rate_cmd_radps=q, speed_cmd_mps=speed_cmd,
-        deviation_mps=float(np.linalg.norm(v_cmd - v_d)),
-        waypoint=[float(c) for c in p + v_cmd * lead_s], **extra,
+        deviation_mps=_norm(*(c - d for c, d in zip(v_cmd, v_d))),
+        waypoint=[pi + c * lead_s for pi, c in zip(p, v_cmd)], **extra,
     )
     new_state = AvoidanceState(
         mode=mode, roll_cmd_rad=roll, wp_index=int(route.wp_index[0]),
-        leg_start=[float(c) for c in route.leg_start[0]], clear_s=clear_s, last_stamp_ns=stamp,
+        leg_start=route.leg_start[0].tolist(), clear_s=clear_s, last_stamp_ns=stamp,
         seq=state.seq + 1, threat=threat_id or state.threat, side=side_flown,
     )
     return new_state, out

@@ -12,12 +12,13 @@ import math
 
 import msgspec
 import numpy as np
+from msgspec import UNSET
 
 from schemas import (
     THREAT_CLEAR, THREAT_CONFLICT, THREAT_EMERGENCY, THREAT_PROXIMATE,
     Assessment, ConflictAssessment, Cylinder, Header, Scenario, Tracks, VehicleState,
 )
-from services.kernels.geometry import detect
+from services.kernels.geometry import detect_row
 from services.kernels.resolution import reserve_radius
 
 
@@ -58,37 +59,41 @@ def position_sigma_m(covariance: list[float]) -> float:
     return math.sqrt(max(covariance[0] + covariance[7] + covariance[14], 0.0))
 
 
+def _threat_level(inside: bool, conflict: bool, proximate: bool) -> int:
+    if inside:
+        return THREAT_EMERGENCY
+    if conflict:
+        return THREAT_CONFLICT
+    if proximate:
+        return THREAT_PROXIMATE
+    return THREAT_CLEAR
+
+
 def step(state: ConflictState, own: VehicleState, tracks: Tracks, config: ConflictConfig):
-    """Assess every track against the own state at the tracks' stamp."""
-    n = len(tracks.tracks)
+    """Assess every track against the own state at the tracks' stamp.
+
+    One call of the row kernel per track and volume: a vehicle sees a
+    handful of tracks, and the batch wrappers' array handling would cost
+    more than the prediction itself.
+    """
     assessments: list[Assessment] = []
-    if n:
-        p_i = np.array([t.position for t in tracks.tracks])
-        v_i = np.array([t.velocity for t in tracks.tracks])
-        p_o = np.broadcast_to(np.asarray(own.position, dtype=np.float64), (n, 3))
-        v_o = np.broadcast_to(np.asarray(own.velocity, dtype=np.float64), (n, 3))
+    if tracks.tracks:
+        (pox, poy, poz), (vox, voy, voz) = own.position, own.velocity
         sigma = np.array([position_sigma_m(t.covariance) for t in tracks.tracks])
-        reserve = reserve_radius(config.separation_m, config.intruder_accel_mps2, config.response_s,
-                                 sigma, config.k_sigma, config.extra_m)
-        det = detect(p_o, v_o, p_i, v_i, config.separation_m, config.lookahead_s, config.half_height_m)
-        near = detect(p_o, v_o, p_i, v_i, reserve, config.lookahead_s)
-        conflict, inside = det.conflict, np.linalg.norm(p_i - p_o, axis=1) < reserve
-        for k, track in enumerate(tracks.tracks):
-            if inside[k]:
-                level = THREAT_EMERGENCY
-            elif conflict[k]:
-                level = THREAT_CONFLICT
-            elif near.conflict[k]:
-                level = THREAT_PROXIMATE
-            else:
-                level = THREAT_CLEAR
-            interval = {}
-            if conflict[k]:
-                interval = {"t_in_s": float(det.t_in_s[k]), "t_out_s": float(det.t_out_s[k])}
+        reserves = reserve_radius(config.separation_m, config.intruder_accel_mps2, config.response_s,
+                                  sigma, config.k_sigma, config.extra_m).tolist()
+        for track, reserve in zip(tracks.tracks, reserves):
+            (pix, piy, piz), (vix, viy, viz) = track.position, track.velocity
+            r = (pix - pox, piy - poy, piz - poz)
+            u = (vox - vix, voy - viy, voz - viz)
+            conflict, t_cpa, d_cpa, t_in, t_out = detect_row(
+                *r, *u, config.separation_m, config.lookahead_s, config.half_height_m)
+            proximate = detect_row(*r, *u, reserve, config.lookahead_s, math.inf)[0]
+            inside = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) < reserve
             assessments.append(Assessment(
-                track_id=track.track_id, conflict=bool(conflict[k]), t_cpa_s=float(det.t_cpa_s[k]),
-                d_cpa_m=float(det.d_cpa_m[k]), threat_level=level, reserve_m=float(reserve[k]),
-                **interval,
+                track_id=track.track_id, conflict=conflict, t_cpa_s=t_cpa, d_cpa_m=d_cpa,
+                threat_level=_threat_level(inside, conflict, proximate), reserve_m=reserve,
+                t_in_s=t_in if conflict else UNSET, t_out_s=t_out if conflict else UNSET,
             ))
     out = ConflictAssessment(
         header=Header(stamp_ns=tracks.header.stamp_ns, seq=state.seq, source="conflict"),

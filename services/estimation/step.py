@@ -56,8 +56,7 @@ accepted stamp). Each skip adds one to ``state.rejected``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgspec
 import numpy as np
@@ -65,8 +64,8 @@ from msgspec import UNSET
 
 from schemas import ANGLE_SENSORS, Detection, Detections, Header, Scenario, Track, Tracks
 from services.kernels.ekf import (
-    cartesian_measurement, gnn_assign, init_from_cartesian, init_from_polar, innovation,
-    polar_measurement, predict_many, update,
+    STATE_DIM, finite_track, gnn_assign, init_from_cartesian, init_from_polar, measurement_distance2,
+    measurement_update, predict_batch,
 )
 
 TENTATIVE, CONFIRMED, COASTING = "tentative", "confirmed", "coasting"
@@ -172,40 +171,61 @@ class EstimationState(msgspec.Struct, frozen=True, kw_only=True):
     rejected: int = 0
 
 
-@dataclass(frozen=True)
-class _Measurement:
-    """A validated detection: the measurement vector and its model."""
+class _Measurement(NamedTuple):
+    """A validated detection: the measurement vector, its noise and its model.
+
+    ``r`` is the diagonal of R (the sensors report independent
+    components). ``observer`` is the radar's position for a ``polar``
+    measurement (unused zeros for a cartesian one). A NamedTuple, not a
+    dataclass: one is built per detection per scan, and a frozen dataclass
+    costs several times more to construct.
+    """
 
     index: int
     target_id: str | None
     polar: bool
     z: np.ndarray
-    R: np.ndarray
-    observer: np.ndarray | None
+    r: np.ndarray
+    observer: np.ndarray
 
-    def model(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-        """``(z_hat, H, angle_rows)`` at state ``x``."""
-        if self.polar:
-            z_hat, H = polar_measurement(x, self.observer)
-            return z_hat, H, (1,)
-        z_hat, H = cartesian_measurement(x, with_velocity=self.z.shape[0] == 6)
-        return z_hat, H, ()
+    def update(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The updated ``(x, P)``, or None if the update is refused (S singular, result not finite)."""
+        x_new, P_new = np.empty(STATE_DIM), np.empty((STATE_DIM, STATE_DIM))
+        if not measurement_update(x, P, self.z, self.r, self.observer, self.polar, x_new, P_new):
+            return None
+        return x_new, P_new
+
+    def distance2(self, x: np.ndarray, P: np.ndarray) -> float:
+        """Squared Mahalanobis distance from the track (inf if undefined)."""
+        return measurement_distance2(x, P, self.z, self.r, self.observer, self.polar)
 
     def init(self, config: EstimationConfig) -> tuple[np.ndarray, np.ndarray]:
-        if self.polar:
-            return init_from_polar(self.z, self.R, self.observer, config.init_velocity_std_mps)
-        return init_from_cartesian(self.z, self.R, config.init_velocity_std_mps)
+        # Absurd finite inputs may overflow: the new track is checked for
+        # finiteness before it is kept, so numpy's warnings are noise.
+        with np.errstate(all="ignore"):
+            R = np.diag(self.r)
+            if self.polar:
+                return init_from_polar(self.z, R, self.observer, config.init_velocity_std_mps)
+            return init_from_cartesian(self.z, R, config.init_velocity_std_mps)
+
+
+_NO_OBSERVER = np.zeros(3)
 
 
 def _finite(*values: Any) -> bool:
-    return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
+    """Every value a finite int or float (not a bool); floats, the decoder's type, are checked first."""
+    for v in values:
+        if not ((type(v) is float or (isinstance(v, (int, float)) and not isinstance(v, bool)))
+                and math.isfinite(v)):
+            return False
+    return True
 
 
-def _vector(value: Any) -> np.ndarray | None:
-    """A finite 3-vector as an array, or None."""
+def _vector(value: Any) -> list | tuple | None:
+    """``value`` if it is a finite 3-vector, else None."""
     if value is UNSET or not isinstance(value, (list, tuple)) or len(value) != 3 or not _finite(*value):
         return None
-    return np.array(value, dtype=np.float64)
+    return value
 
 
 def _std(value: Any, floor: float) -> float | None:
@@ -231,20 +251,20 @@ def _measurement(k: int, det: Detection, observer: np.ndarray | None,
         sa = _std(det.angle_std_rad, config.angle_std_floor_rad)
         if sr is None or sa is None:
             return None
-        R = np.diag([sr * sr, sa * sa, sa * sa])
-        return _Measurement(k, target, True, np.array([r, az, el], dtype=np.float64), R, observer)
+        return _Measurement(k, target, True, np.array([r, az, el], dtype=np.float64),
+                            np.array([sr * sr, sa * sa, sa * sa]), observer)
     p = _vector(det.position)
     sp = _std(det.position_std_m, config.position_std_floor_m)
     if p is None or sp is None:
         return None
     if det.velocity is UNSET:
-        return _Measurement(k, target, False, p, np.eye(3) * sp * sp, None)
+        return _Measurement(k, target, False, np.array(p, dtype=np.float64), np.full(3, sp * sp), _NO_OBSERVER)
     v = _vector(det.velocity)
     sv = _std(det.velocity_std_mps, config.velocity_std_floor_mps)
     if v is None or sv is None:
         return None
-    R = np.diag([sp * sp] * 3 + [sv * sv] * 3)
-    return _Measurement(k, target, False, np.concatenate([p, v]), R, None)
+    return _Measurement(k, target, False, np.array([*p, *v], dtype=np.float64),
+                        np.array([sp * sp] * 3 + [sv * sv] * 3), _NO_OBSERVER)
 
 
 def _is_scan(detections: Detections) -> bool:
@@ -253,30 +273,8 @@ def _is_scan(detections: Detections) -> bool:
 
 
 def _observer(detections: Detections) -> np.ndarray | None:
-    return _vector(getattr(detections, "observer_position", UNSET))
-
-
-def _apply(x: np.ndarray, P: np.ndarray, m: _Measurement):
-    """One update, or None if it fails or would not be finite."""
-    z_hat, H, rows = m.model(x)
-    try:
-        x_new, P_new, _ = update(x, P, m.z, z_hat, H, m.R, rows)
-    except np.linalg.LinAlgError:
-        return None
-    if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
-        return None
-    return x_new, P_new
-
-
-def _distance2(x: np.ndarray, P: np.ndarray, m: _Measurement) -> float:
-    """Squared Mahalanobis distance of the measurement from the track (inf if undefined)."""
-    z_hat, H, rows = m.model(x)
-    nu, S = innovation(P, m.z, z_hat, H, m.R, rows)
-    try:
-        d2 = float(nu @ np.linalg.solve(S, nu))
-    except np.linalg.LinAlgError:
-        return math.inf
-    return d2 if math.isfinite(d2) else math.inf
+    o = _vector(getattr(detections, "observer_position", UNSET))
+    return None if o is None else np.array(o, dtype=np.float64)
 
 
 def _publish(tracks: list[TrackRecord], stamp_ns: int, seq: int, config: EstimationConfig) -> Tracks:
@@ -291,24 +289,30 @@ def _publish(tracks: list[TrackRecord], stamp_ns: int, seq: int, config: Estimat
     )
 
 
-def _keep(x: np.ndarray, P: np.ndarray, config: EstimationConfig) -> bool:
-    """Finite and not diverged: sqrt(trace P_pos) within the limit."""
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+def _keep(x: np.ndarray, P: np.ndarray, P_list: list[float], config: EstimationConfig) -> bool:
+    """Finite and not diverged: sqrt(trace P_pos) within the limit (the trace from the row-major list)."""
+    if not finite_track(x, P):
         return False
-    return math.sqrt(max(P[0, 0] + P[1, 1] + P[2, 2], 0.0)) <= config.max_position_std_m
+    return math.sqrt(max(P_list[0] + P_list[7] + P_list[14], 0.0)) <= config.max_position_std_m
+
+
+def _predicted(state: EstimationState, stamp: int, config: EstimationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The held tracks' ``X`` (n, 6) and ``P`` (n, 6, 6) predicted to ``stamp`` (as held without a dt)."""
+    n = len(state.tracks)
+    X = np.array([t.x for t in state.tracks], dtype=np.float64).reshape(n, STATE_DIM)
+    P = np.array([t.P for t in state.tracks], dtype=np.float64).reshape(n, STATE_DIM, STATE_DIM)
+    last = state.last_stamp_ns
+    if not n or last is None or stamp <= last:
+        return X, P
+    # dt > 0 and the config's accel_psd >= 0 are checked: the kernel, not predict_many's checks.
+    X_new, P_new = np.empty_like(X), np.empty_like(P)
+    predict_batch(X, P, (stamp - last) * 1e-9, config.accel_psd_m2ps3, X_new, P_new)
+    return X_new, P_new
 
 
 def step(state: EstimationState, detections: Detections,
          config: EstimationConfig) -> tuple[EstimationState, Tracks]:
     """Predict, associate, update, manage and publish the tracks for one Detections message."""
-    # Absurd finite inputs may overflow: every result is checked for finiteness
-    # (the update is refused, the track dropped), so numpy's warnings are noise.
-    with np.errstate(all="ignore"):
-        return _step(state, detections, config)
-
-
-def _step(state: EstimationState, detections: Detections,
-          config: EstimationConfig) -> tuple[EstimationState, Tracks]:
     stamp = detections.header.stamp_ns
     last = state.last_stamp_ns
     if (not isinstance(stamp, int) or isinstance(stamp, bool) or (last is not None and stamp < last)
@@ -319,10 +323,7 @@ def _step(state: EstimationState, detections: Detections,
 
     rejected = state.rejected
     n = len(state.tracks)
-    X = np.array([t.x for t in state.tracks], dtype=np.float64).reshape(n, 6)
-    P = np.array([t.P for t in state.tracks], dtype=np.float64).reshape(n, 6, 6)
-    if n and last is not None and stamp > last:
-        X, P = predict_many(X, P, (stamp - last) * 1e-9, config.accel_psd_m2ps3)
+    X, P = _predicted(state, stamp, config)
     xs, Ps = list(X), list(P)
     ids = [t.track_id for t in state.tracks]
     identified = [t.identified for t in state.tracks]
@@ -347,7 +348,7 @@ def _step(state: EstimationState, detections: Detections,
                 if not identified[j]:  # the id is held by an anonymous track
                     rejected += 1
                     continue
-                result = _apply(xs[j], Ps[j], m)
+                result = m.update(xs[j], Ps[j])
                 if result is None:
                     rejected += 1
                     continue
@@ -375,10 +376,10 @@ def _step(state: EstimationState, detections: Detections,
             cols = [i for i in range(len(anonymous)) if i not in taken_detections]
             if not rows or not cols:
                 continue
-            d2 = np.array([[_distance2(xs[j], Ps[j], anonymous[i]) for i in cols] for j in rows])
+            d2 = np.array([[anonymous[i].distance2(xs[j], Ps[j]) for i in cols] for j in rows])
             for r, c in gnn_assign(d2, gates[cols]):
                 j, i = rows[r], cols[c]
-                result = _apply(xs[j], Ps[j], anonymous[i])
+                result = anonymous[i].update(xs[j], Ps[j])
                 if result is None:
                     continue
                 xs[j], Ps[j] = result
@@ -400,16 +401,18 @@ def _step(state: EstimationState, detections: Detections,
     mask = (1 << config.confirm_n) - 1
     tracks: list[TrackRecord] = []
     for j in range(len(xs)):
-        if not _keep(xs[j], Ps[j], config):
+        x, P_list = xs[j].tolist(), Ps[j].ravel().tolist()
+        if not _keep(xs[j], Ps[j], P_list, config):
             continue
-        fields = dict(track_id=ids[j], identified=identified[j], x=xs[j].tolist(), P=Ps[j].ravel().tolist())
         if j >= n:  # created in this scan
             status = CONFIRMED if config.confirm_m <= 1 else TENTATIVE
-            tracks.append(TrackRecord(status=status, **fields))
+            tracks.append(TrackRecord(track_id=ids[j], identified=identified[j], status=status, x=x, P=P_list))
             continue
         old = state.tracks[j]
         if not scan:
-            tracks.append(msgspec.structs.replace(old, x=fields["x"], P=fields["P"]))
+            tracks.append(TrackRecord(track_id=old.track_id, identified=old.identified, status=old.status,
+                                      x=x, P=P_list, history=old.history, age=old.age, hits=old.hits,
+                                      misses=old.misses))
             continue
         history = ((old.history << 1) | int(hit[j])) & mask
         age = old.age + 1
@@ -429,7 +432,8 @@ def _step(state: EstimationState, detections: Detections,
             continue
         else:
             status = COASTING
-        tracks.append(TrackRecord(status=status, history=history, age=age, hits=hits, misses=misses, **fields))
+        tracks.append(TrackRecord(track_id=ids[j], identified=identified[j], status=status, x=x, P=P_list,
+                                  history=history, age=age, hits=hits, misses=misses))
 
     new_state = EstimationState(tracks=tracks, next_id=next_id, last_stamp_ns=stamp,
                                 seq=state.seq + 1, rejected=rejected)

@@ -2,8 +2,15 @@
 
 filterpy-style: every function takes the state ``x`` (6,) and covariance
 ``P`` (6, 6) and returns new ones; ``dt`` is explicit; nothing holds state
-and no input array is modified. numpy only (a tracker holds a few tracks
-per vehicle; per-call cost is dominated by numpy dispatch, not arithmetic).
+and no input array is modified.
+
+The maths is in ``@njit(cache=True)`` kernels with explicit loops over the
+6x6 matrices: a tracker holds a few tracks per vehicle, so numpy's per-call
+dispatch (about 1 us per operation on a 6x6 array) would cost far more than
+the arithmetic. The public functions are thin wrappers that validate shapes
+and allocate the outputs; the tracker calls the kernels
+(:func:`predict_batch`, :func:`measurement_update`,
+:func:`measurement_distance2`) directly with arrays it has already checked.
 
 State ``x = [x, y, z, vx, vy, vz]``: ENU position (m) and velocity (m/s) in
 the absolute scenario frame.
@@ -29,6 +36,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
+
+from .angles import wrap_pi_row
 
 __all__ = [
     "STATE_DIM",
@@ -39,9 +49,12 @@ __all__ = [
     "init_from_cartesian",
     "init_from_polar",
     "innovation",
+    "measurement_distance2",
+    "measurement_update",
     "polar_measurement",
     "polar_to_cartesian",
     "predict",
+    "predict_batch",
     "predict_many",
     "update",
     "wrap_angles",
@@ -54,6 +67,9 @@ _MIN_HORIZONTAL_M = 1e-9
 distance instead (target straight above/below the observer: the azimuth is
 undefined there and its derivative unbounded; the clamp keeps H finite)."""
 
+_POLAR_ANGLE_ROWS = np.array([1], dtype=np.int64)  # azimuth
+_NO_ANGLE_ROWS = np.empty(0, dtype=np.int64)
+
 
 def _check_dt(dt: float, accel_psd: float) -> tuple[float, float]:
     dt, q = float(dt), float(accel_psd)
@@ -65,46 +81,160 @@ def _check_dt(dt: float, accel_psd: float) -> tuple[float, float]:
 
 
 def _state(x, name: str = "x") -> np.ndarray:
-    arr = np.asarray(x, dtype=np.float64)
+    arr = np.ascontiguousarray(x, dtype=np.float64)
     if arr.shape != (STATE_DIM,):
         raise ValueError(f"{name}: expected shape (6,), got {arr.shape}")
     return arr
 
 
 def _cov(P, name: str = "P") -> np.ndarray:
-    arr = np.asarray(P, dtype=np.float64)
+    arr = np.ascontiguousarray(P, dtype=np.float64)
     if arr.shape != (STATE_DIM, STATE_DIM):
         raise ValueError(f"{name}: expected shape (6, 6), got {arr.shape}")
     return arr
 
 
-def _symmetric(P: np.ndarray) -> np.ndarray:
-    """``(P + Pᵀ)/2`` over the last two axes: exactly symmetric, bit for bit."""
-    return 0.5 * (P + np.swapaxes(P, -1, -2))
+# --------------------------------------------------------------------------
+# Small dense linear algebra (njit; the matrices are at most 6x6)
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def _mul(A, B):
+    """``A B``."""
+    out = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            for j in range(B.shape[1]):
+                out[i, j] += a * B[k, j]
+    return out
+
+
+@njit(cache=True)
+def _mul_t(A, B):
+    """``A Bᵀ``."""
+    out = np.zeros((A.shape[0], B.shape[0]))
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            s = 0.0
+            for k in range(A.shape[1]):
+                s += A[i, k] * B[j, k]
+            out[i, j] = s
+    return out
+
+
+@njit(cache=True)
+def _symmetrise(M):
+    """``M = (M + Mᵀ)/2`` in place: exactly symmetric, bit for bit."""
+    for i in range(M.shape[0]):
+        for j in range(i, M.shape[1]):
+            M[i, j] = M[j, i] = 0.5 * (M[i, j] + M[j, i])
+
+
+@njit(cache=True)
+def _lu_factor(A):
+    """LU factorisation with partial pivoting (as LAPACK ``getrf``) of a copy of square ``A``.
+
+    Returns ``(LU, piv, ok)``; ``ok`` is False when a pivot is exactly zero
+    (singular ``A``: where ``numpy.linalg.solve`` raises).
+    """
+    n = A.shape[0]
+    LU = A.copy()
+    piv = np.empty(n, dtype=np.int64)
+    for c in range(n):
+        p = c
+        for i in range(c + 1, n):
+            if abs(LU[i, c]) > abs(LU[p, c]):
+                p = i
+        piv[c] = p
+        if LU[p, c] == 0.0:
+            return LU, piv, False
+        if p != c:
+            for j in range(n):
+                LU[c, j], LU[p, j] = LU[p, j], LU[c, j]
+        for i in range(c + 1, n):
+            LU[i, c] /= LU[c, c]
+            f = LU[i, c]
+            for j in range(c + 1, n):
+                LU[i, j] -= f * LU[c, j]
+    return LU, piv, True
+
+
+@njit(cache=True)
+def _lu_solve(LU, piv, B):
+    """``A⁻¹ B`` for the columns of ``B`` (n, k), from :func:`_lu_factor` of A."""
+    n = LU.shape[0]
+    X = B.copy()
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            for j in range(X.shape[1]):
+                X[c, j], X[p, j] = X[p, j], X[c, j]
+    for j in range(X.shape[1]):
+        for i in range(n):
+            s = X[i, j]
+            for k in range(i):
+                s -= LU[i, k] * X[k, j]
+            X[i, j] = s
+        for i in range(n - 1, -1, -1):
+            s = X[i, j]
+            for k in range(i + 1, n):
+                s -= LU[i, k] * X[k, j]
+            X[i, j] = s / LU[i, i]
+    return X
+
+
+@njit(cache=True)
+def _nis(LU, piv, nu):
+    """``νᵀ S⁻¹ ν`` from the :func:`_lu_factor` of S."""
+    w = _lu_solve(LU, piv, nu.reshape(nu.shape[0], 1))
+    d2 = 0.0
+    for k in range(nu.shape[0]):
+        d2 += nu[k] * w[k, 0]
+    return d2
+
+
+@njit(cache=True)
+def _all_finite(a):
+    for v in a.ravel():
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 def wrap_angles(v: np.ndarray, rows) -> np.ndarray:
     """A copy of ``v`` with the components ``rows`` wrapped to (−π, π]."""
     out = np.array(v, dtype=np.float64)
     for i in rows:
-        a = out[i] - TWO_PI * math.ceil((out[i] - math.pi) / TWO_PI)
-        if a <= -math.pi:  # rounding can land exactly on −π or just past +π
-            a += TWO_PI
-        elif a > math.pi:
-            a -= TWO_PI
-        out[i] = a
+        out[i] = wrap_pi_row(out[i])
     return out
 
 
 # --------------------------------------------------------------------------
 # Motion model: constant velocity driven by white acceleration
 # --------------------------------------------------------------------------
+@njit(cache=True)
+def _transition(dt):
+    F = np.eye(STATE_DIM)
+    for i in range(3):
+        F[i, i + 3] = dt
+    return F
+
+
+@njit(cache=True)
+def _process_noise(dt, q):
+    Q = np.zeros((STATE_DIM, STATE_DIM))
+    pp, pv, vv = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    for i in range(3):
+        Q[i, i] = pp
+        Q[i, i + 3] = Q[i + 3, i] = pv
+        Q[i + 3, i + 3] = vv
+    return Q
+
+
 def cv_transition(dt: float) -> np.ndarray:
     """F (6, 6) of the constant-velocity model: ``p' = p + dt v``, ``v' = v``."""
     dt, _ = _check_dt(dt, 0.0)
-    F = np.eye(STATE_DIM)
-    F[0, 3] = F[1, 4] = F[2, 5] = dt
-    return F
+    return _transition(dt)
 
 
 def cv_process_noise(dt: float, accel_psd: float) -> np.ndarray:
@@ -115,38 +245,51 @@ def cv_process_noise(dt: float, accel_psd: float) -> np.ndarray:
     uncorrelated. The velocity variance grows by ``q dt`` per step, so
     ``q = σ_a² τ`` for manoeuvres of acceleration σ_a lasting about τ.
     """
-    dt, q = _check_dt(dt, accel_psd)
-    Q = np.zeros((STATE_DIM, STATE_DIM))
-    pp, pv, vv = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
-    for i in range(3):
-        Q[i, i] = pp
-        Q[i, i + 3] = Q[i + 3, i] = pv
-        Q[i + 3, i + 3] = vv
-    return Q
+    return _process_noise(*_check_dt(dt, accel_psd))
+
+
+@njit(cache=True)
+def predict_batch(X, P, dt, accel_psd, X_out, P_out):
+    """Rows of the CV prediction into ``X_out`` (N, 6), ``P_out`` (N, 6, 6); no checks.
+
+    ``dt >= 0`` and ``accel_psd >= 0`` are the caller's to guarantee (the
+    public :func:`predict_many` checks them).
+    """
+    F = _transition(dt)
+    Q = _process_noise(dt, accel_psd)
+    for n in range(X.shape[0]):
+        for i in range(STATE_DIM):
+            s = 0.0
+            for j in range(STATE_DIM):
+                s += F[i, j] * X[n, j]
+            X_out[n, i] = s
+        M = _mul_t(_mul(F, P[n]), F)
+        for i in range(STATE_DIM):
+            for j in range(STATE_DIM):
+                M[i, j] += Q[i, j]
+        _symmetrise(M)
+        P_out[n] = M
 
 
 def predict_many(X, P, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
     """Predict N tracks over the same ``dt``: ``X (N, 6)``, ``P (N, 6, 6)`` → new arrays.
 
     ``x' = F x``, ``P' = F P Fᵀ + Q`` with :func:`cv_transition` and
-    :func:`cv_process_noise`, as two ``einsum`` contractions over the batch;
-    ``P'`` is symmetrised exactly. Each row's result depends only on that
-    row (the einsum loops reduce in the same order whatever N is), so a batch
-    equals its rows predicted one by one, bit for bit; :func:`predict` is
-    this function on a batch of one.
+    :func:`cv_process_noise`; ``P'`` is symmetrised exactly. Each row's
+    result depends only on that row, so a batch equals its rows predicted
+    one by one, bit for bit; :func:`predict` is this function on a batch of
+    one.
     """
-    X = np.asarray(X, dtype=np.float64)
-    P = np.asarray(P, dtype=np.float64)
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    P = np.ascontiguousarray(P, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != STATE_DIM:
         raise ValueError(f"X: expected shape (N, 6), got {X.shape}")
     if P.shape != (X.shape[0], STATE_DIM, STATE_DIM):
         raise ValueError(f"P: expected shape ({X.shape[0]}, 6, 6), got {P.shape}")
-    F = cv_transition(dt)
-    Q = cv_process_noise(dt, accel_psd)
-    X_new = np.einsum("ij,nj->ni", F, X)
-    FP = np.einsum("ij,njk->nik", F, P)
-    P_new = np.einsum("nik,lk->nil", FP, F) + Q
-    return X_new, _symmetric(P_new)
+    dt, q = _check_dt(dt, accel_psd)
+    X_new, P_new = np.empty_like(X), np.empty_like(P)
+    predict_batch(X, P, dt, q, X_new, P_new)
+    return X_new, P_new
 
 
 def predict(x, P, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
@@ -158,6 +301,34 @@ def predict(x, P, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------
 # Measurement models
 # --------------------------------------------------------------------------
+@njit(cache=True)
+def _polar_model(x, o):
+    """``(z_hat, H)`` of :func:`polar_measurement`, unchecked."""
+    e, n, u = x[0] - o[0], x[1] - o[1], x[2] - o[2]
+    rho = math.hypot(e, n)
+    r = math.sqrt(rho * rho + u * u)
+    az = math.atan2(e, n)
+    if az <= -math.pi:  # atan2(−0.0, n < 0) = −π: the convention is (−π, π]
+        az += TWO_PI
+    el = math.atan2(u, rho)
+    rho_c = max(rho, _MIN_HORIZONTAL_M)
+    r_c = max(r, _MIN_HORIZONTAL_M)
+    H = np.zeros((3, STATE_DIM))
+    H[0, 0], H[0, 1], H[0, 2] = e / r_c, n / r_c, u / r_c
+    H[1, 0], H[1, 1] = n / (rho_c * rho_c), -e / (rho_c * rho_c)
+    k = 1.0 / (r_c * r_c * rho_c)
+    H[2, 0], H[2, 1], H[2, 2] = -e * u * k, -n * u * k, rho * rho * k
+    z_hat = np.empty(3)
+    z_hat[0], z_hat[1], z_hat[2] = r, az, el
+    return z_hat, H
+
+
+@njit(cache=True)
+def _cartesian_model(x, m):
+    """``(z_hat, H)`` of :func:`cartesian_measurement` with ``m`` = 3 or 6 components."""
+    return x[:m].copy(), np.eye(m, STATE_DIM)
+
+
 def polar_measurement(x, observer_pos) -> tuple[np.ndarray, np.ndarray]:
     """``z_hat = (range, azimuth, elevation)`` of ``x``'s position from ``observer_pos``, and H (3, 6).
 
@@ -174,31 +345,15 @@ def polar_measurement(x, observer_pos) -> tuple[np.ndarray, np.ndarray]:
     the observer), so H stays finite; the tracker never relies on H there.
     """
     x = _state(x)
-    o = np.asarray(observer_pos, dtype=np.float64)
+    o = np.ascontiguousarray(observer_pos, dtype=np.float64)
     if o.shape != (3,):
         raise ValueError(f"observer_pos: expected shape (3,), got {o.shape}")
-    e, n, u = float(x[0] - o[0]), float(x[1] - o[1]), float(x[2] - o[2])
-    rho = math.hypot(e, n)
-    r = math.sqrt(rho * rho + u * u)
-    az = math.atan2(e, n)
-    if az <= -math.pi:  # atan2(−0.0, n < 0) = −π: the convention is (−π, π]
-        az += TWO_PI
-    el = math.atan2(u, rho)
-    rho_c = max(rho, _MIN_HORIZONTAL_M)
-    r_c = max(r, _MIN_HORIZONTAL_M)
-    H = np.zeros((3, STATE_DIM))
-    H[0, 0], H[0, 1], H[0, 2] = e / r_c, n / r_c, u / r_c
-    H[1, 0], H[1, 1] = n / (rho_c * rho_c), -e / (rho_c * rho_c)
-    k = 1.0 / (r_c * r_c * rho_c)
-    H[2, 0], H[2, 1], H[2, 2] = -e * u * k, -n * u * k, rho * rho * k
-    return np.array([r, az, el]), H
+    return _polar_model(x, o)
 
 
 def cartesian_measurement(x, with_velocity: bool) -> tuple[np.ndarray, np.ndarray]:
     """Position (3,) — or position and velocity (6,) — of ``x``, and the selection matrix H."""
-    x = _state(x)
-    m = STATE_DIM if with_velocity else 3
-    return x[:m].copy(), np.eye(m, STATE_DIM)
+    return _cartesian_model(_state(x), STATE_DIM if with_velocity else 3)
 
 
 def polar_to_cartesian(z, observer_pos) -> tuple[np.ndarray, np.ndarray]:
@@ -225,33 +380,80 @@ def polar_to_cartesian(z, observer_pos) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------
 # Update
 # --------------------------------------------------------------------------
-def innovation(P, z, z_hat, H, R, angle_rows=(1,)) -> tuple[np.ndarray, np.ndarray]:
-    """Innovation ``ν = z − z_hat`` (``angle_rows`` wrapped to (−π, π]) and its covariance ``S = H P Hᵀ + R``.
+@njit(cache=True)
+def _innovation(P, z, z_hat, H, R, angle_rows):
+    """``(ν, S)`` of :func:`innovation`, unchecked."""
+    nu = z - z_hat
+    for i in angle_rows:
+        nu[i] = wrap_pi_row(nu[i])
+    M = _mul_t(_mul(H, P), H)
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            M[i, j] += R[i, j]
+    _symmetrise(M)
+    return nu, M
 
-    ``S`` is symmetrised exactly. ``νᵀ S⁻¹ ν`` is the squared Mahalanobis
-    distance a gate compares with a chi-square quantile.
+
+@njit(cache=True)
+def _update_into(x, P, z, z_hat, H, R, angle_rows, x_out, P_out):
+    """The Joseph-form update of :func:`update` into ``x_out``, ``P_out``; returns ``(ok, nis)``.
+
+    ``ok`` is False, and the outputs are unspecified, when S is singular.
     """
+    nu, S = _innovation(P, z, z_hat, H, R, angle_rows)
+    LU, piv, ok = _lu_factor(S)
+    if not ok:
+        return False, math.nan
+    K = _lu_solve(LU, piv, _mul_t(H, P)).T  # K = P Hᵀ S⁻¹ = (S⁻¹ H Pᵀ)ᵀ
+    m = nu.shape[0]
+    for i in range(STATE_DIM):
+        s = 0.0
+        for k in range(m):
+            s += K[i, k] * nu[k]
+        x_out[i] = x[i] + s
+    A = -_mul(K, H)
+    for i in range(STATE_DIM):
+        A[i, i] += 1.0
+    M = _mul_t(_mul(A, P), A)
+    KRK = _mul_t(_mul(K, R), K)
+    for i in range(STATE_DIM):
+        for j in range(STATE_DIM):
+            M[i, j] += KRK[i, j]
+    _symmetrise(M)
+    P_out[:, :] = M
+    return True, _nis(LU, piv, nu)
+
+
+def _measurement_arrays(P, z, z_hat, H, R, angle_rows):
+    """The inputs of :func:`innovation` / :func:`update` as checked contiguous float64 arrays."""
     P = _cov(P)
-    z = np.asarray(z, dtype=np.float64)
-    z_hat = np.asarray(z_hat, dtype=np.float64)
-    H = np.asarray(H, dtype=np.float64)
-    R = np.asarray(R, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    z_hat = np.ascontiguousarray(z_hat, dtype=np.float64)
+    H = np.ascontiguousarray(H, dtype=np.float64)
+    R = np.ascontiguousarray(R, dtype=np.float64)
     m = z.shape[0] if z.ndim == 1 else -1
     if z.ndim != 1 or z_hat.shape != (m,) or H.shape != (m, STATE_DIM) or R.shape != (m, m):
         raise ValueError(
             f"expected z ({m},), z_hat ({m},), H ({m}, 6), R ({m}, {m}); "
             f"got {z.shape}, {z_hat.shape}, {H.shape}, {R.shape}"
         )
-    nu = wrap_angles(z - z_hat, angle_rows)
-    S = _symmetric(H @ P @ H.T + R)
-    return nu, S
+    return P, z, z_hat, H, R, np.asarray(angle_rows, dtype=np.int64).reshape(-1)
+
+
+def innovation(P, z, z_hat, H, R, angle_rows=(1,)) -> tuple[np.ndarray, np.ndarray]:
+    """Innovation ``ν = z − z_hat`` (``angle_rows`` wrapped to (−π, π]) and its covariance ``S = H P Hᵀ + R``.
+
+    ``S`` is symmetrised exactly. ``νᵀ S⁻¹ ν`` is the squared Mahalanobis
+    distance a gate compares with a chi-square quantile.
+    """
+    return _innovation(*_measurement_arrays(P, z, z_hat, H, R, angle_rows))
 
 
 def update(x, P, z, z_hat, H, R, angle_rows=(1,)) -> tuple[np.ndarray, np.ndarray, float]:
     """Kalman update; returns ``(x, P, nis)``.
 
-    ``K = P Hᵀ S⁻¹`` (by a linear solve, S is never inverted),
-    ``x' = x + K ν``, and the Joseph form
+    ``K = P Hᵀ S⁻¹`` (by a linear solve: LU with partial pivoting, S is
+    never inverted), ``x' = x + K ν``, and the Joseph form
     ``P' = (I − K H) P (I − K H)ᵀ + K R Kᵀ``, symmetrised exactly.
     ``nis = νᵀ S⁻¹ ν`` is the normalised innovation squared: chi-square with
     ``len(z)`` degrees of freedom when the filter is consistent.
@@ -261,17 +463,56 @@ def update(x, P, z, z_hat, H, R, angle_rows=(1,)) -> tuple[np.ndarray, np.ndarra
     degenerate P): give measurements a non-zero noise floor.
     """
     x = _state(x)
-    P = _cov(P)
-    nu, S = innovation(P, z, z_hat, H, R, angle_rows)
-    H = np.asarray(H, dtype=np.float64)
-    R = np.asarray(R, dtype=np.float64)
-    PHt = P @ H.T
-    K = np.linalg.solve(S, PHt.T).T
-    x_new = x + K @ nu
-    A = np.eye(STATE_DIM) - K @ H
-    P_new = _symmetric(A @ P @ A.T + K @ R @ K.T)
-    nis = float(nu @ np.linalg.solve(S, nu))
+    x_new, P_new = np.empty(STATE_DIM), np.empty((STATE_DIM, STATE_DIM))
+    ok, nis = _update_into(x, *_measurement_arrays(P, z, z_hat, H, R, angle_rows), x_new, P_new)
+    if not ok:
+        raise np.linalg.LinAlgError("Singular matrix")
     return x_new, P_new, nis
+
+
+@njit(cache=True)
+def _model(x, m, observer, polar):
+    """``(z_hat, H, angle_rows)``: the polar model from ``observer``, or the cartesian one of ``m`` components."""
+    if polar:
+        z_hat, H = _polar_model(x, observer)
+        return z_hat, H, _POLAR_ANGLE_ROWS
+    z_hat, H = _cartesian_model(x, m)
+    return z_hat, H, _NO_ANGLE_ROWS
+
+
+@njit(cache=True)
+def measurement_update(x, P, z, r, observer, polar, x_out, P_out):
+    """A tracker's update: model, Joseph update with ``R = diag(r)``, into ``x_out``, ``P_out``; no checks.
+
+    The model is :func:`polar_measurement` from ``observer`` when ``polar``,
+    else :func:`cartesian_measurement` of ``len(z)`` (3 or 6) components
+    (``observer`` is then unused). Returns False when the update is refused:
+    S singular, or a result that is not finite (overflow).
+    """
+    z_hat, H, angle_rows = _model(x, z.shape[0], observer, polar)
+    ok, _ = _update_into(x, P, z, z_hat, H, np.diag(r), angle_rows, x_out, P_out)
+    return ok and _all_finite(x_out) and _all_finite(P_out)
+
+
+@njit(cache=True)
+def measurement_distance2(x, P, z, r, observer, polar):
+    """Squared Mahalanobis distance ``νᵀ S⁻¹ ν`` of a measurement (as :func:`measurement_update`) from a track.
+
+    ``inf`` when it is undefined (S singular) or not finite.
+    """
+    z_hat, H, angle_rows = _model(x, z.shape[0], observer, polar)
+    nu, S = _innovation(P, z, z_hat, H, np.diag(r), angle_rows)
+    LU, piv, ok = _lu_factor(S)
+    if not ok:
+        return math.inf
+    d2 = _nis(LU, piv, nu)
+    return d2 if math.isfinite(d2) else math.inf
+
+
+@njit(cache=True)
+def finite_track(x, P):
+    """Whether every component of ``x`` and ``P`` is finite."""
+    return _all_finite(x) and _all_finite(P)
 
 
 # --------------------------------------------------------------------------
@@ -293,7 +534,8 @@ def init_from_polar(z, R, observer_pos, velocity_std: float) -> tuple[np.ndarray
     P = np.zeros((STATE_DIM, STATE_DIM))
     P[:3, :3] = J @ R @ J.T
     P[3:, 3:] = np.eye(3) * float(velocity_std) ** 2
-    return x, _symmetric(P)
+    _symmetrise(P)
+    return x, P
 
 
 def init_from_cartesian(z, R, velocity_std: float) -> tuple[np.ndarray, np.ndarray]:
@@ -313,8 +555,8 @@ def init_from_cartesian(z, R, velocity_std: float) -> tuple[np.ndarray, np.ndarr
     P[:m, :m] = R
     if m == 3:
         P[3:, 3:] = np.eye(3) * float(velocity_std) ** 2
-    return x, _symmetric(P)
-
+    _symmetrise(P)
+    return x, P
 
 # --------------------------------------------------------------------------
 # Data association

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from functools import cached_property
 
 import msgspec
 import numpy as np
@@ -38,7 +39,7 @@ from services.kernels.sensors import adsb_report, radar_scan, scan_due
 PERFECT, RADAR, ADSB = "perfect", "radar", "adsb"
 
 
-class PerceptionConfig(msgspec.Struct, frozen=True, kw_only=True):
+class PerceptionConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     """One observer's sensor, in SI units (angles in radians, times in integer ns).
 
     ``vehicles`` are all vehicle ids in scenario order (targets are the
@@ -75,6 +76,16 @@ class PerceptionConfig(msgspec.Struct, frozen=True, kw_only=True):
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.sensor != PERFECT and self.period_ns <= 0:
             raise ValueError(f"period_ns must be positive for the {self.sensor} sensor, got {self.period_ns}")
+
+    @cached_property
+    def known(self) -> frozenset[str]:
+        """The vehicle ids as a set, built once."""
+        return frozenset(self.vehicles)
+
+    @cached_property
+    def targets(self) -> list[str]:
+        """The other vehicles' ids, in scenario order."""
+        return [v for v in self.vehicles if v != self.vehicle]
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "PerceptionConfig":
@@ -125,25 +136,28 @@ def _stamp(truth: VehicleState) -> int | None:
         stamp = truth.header.stamp_ns
     except AttributeError:
         return None
-    if isinstance(stamp, (int, np.integer)) and not isinstance(stamp, bool) and stamp >= 0:
-        return int(stamp)
-    return None
+    if type(stamp) is not int and (not isinstance(stamp, (int, np.integer)) or isinstance(stamp, bool)):
+        return None
+    return int(stamp) if stamp >= 0 else None
 
 
 def _finite_number(x) -> bool:
+    if type(x) is float:  # what the decoder gives: the common case first
+        return math.isfinite(x)
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _finite_vector(v) -> bool:
-    return isinstance(v, (list, tuple)) and len(v) == 3 and all(_finite_number(x) for x in v)
+    return (isinstance(v, (list, tuple)) and len(v) == 3
+            and _finite_number(v[0]) and _finite_number(v[1]) and _finite_number(v[2]))
 
 
 def _valid(truth: VehicleState) -> bool:
     """Position, velocity (3 finite numbers each) and the scalar kinematics finite."""
     try:
-        scalars = (truth.speed_mps, truth.heading_rad, truth.flight_path_rad, truth.roll_rad)
         return (_finite_vector(truth.position) and _finite_vector(truth.velocity)
-                and all(_finite_number(x) for x in scalars))
+                and _finite_number(truth.speed_mps) and _finite_number(truth.heading_rad)
+                and _finite_number(truth.flight_path_rad) and _finite_number(truth.roll_rad))
     except AttributeError:
         return False
 
@@ -162,7 +176,7 @@ def step(state: PerceptionState, truths: list[VehicleState], config: PerceptionC
     if stamp is None:
         stamp = 0 if state.last_stamp_ns is None else state.last_stamp_ns + config.dt_ns
 
-    known = set(config.vehicles)
+    known = config.known
     accepted: dict[str, VehicleState] = {}
     rejected = 0
     for t in truths:
@@ -177,14 +191,14 @@ def step(state: PerceptionState, truths: list[VehicleState], config: PerceptionC
     scan = False
     observer = {}
     if own is not None:
-        observer = {"observer_position": [float(x) for x in own.position],
-                    "observer_velocity": [float(x) for x in own.velocity]}
-        targets = [accepted[v] for v in config.vehicles if v != config.vehicle and v in accepted]
+        observer = {"observer_position": list(map(float, own.position)),
+                    "observer_velocity": list(map(float, own.velocity))}
+        targets = [accepted[v] for v in config.targets if v in accepted]
         if config.sensor == PERFECT:
             scan = True
             detections = [
-                Detection(sensor=PERFECT, target_id=t.vehicle, position=[float(x) for x in t.position],
-                          velocity=[float(x) for x in t.velocity])
+                Detection(sensor=PERFECT, target_id=t.vehicle, position=list(map(float, t.position)),
+                          velocity=list(map(float, t.velocity)))
                 for t in targets
             ]
         elif scan_due(stamp, config.dt_ns, config.period_ns):

@@ -10,17 +10,26 @@ tick count times ``dt`` in integer nanoseconds, never the wall clock.
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import msgspec
 import numpy as np
 
 from schemas import AvoidanceCommand, Header, Scenario, VehicleState
-from services.kernels.angles import heading_flight_path, velocity_from
-from services.kernels.dynamics import point_mass_step, straight_step
+from services.kernels.angles import heading_flight_path, velocity_from_row
+from services.kernels.dynamics import point_mass_row, point_mass_step, straight_step
+
+MIN_TURN_SPEED_MPS = 0.1
+"""Guard of V cos γ in the point-mass turn rate (the model's default)."""
 
 
-class SimConfig(msgspec.Struct, frozen=True, kw_only=True):
-    """Vehicle ids in scenario order, which are equipped, and the model limits (SI)."""
+class SimConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
+    """Vehicle ids in scenario order, which are equipped, and the model limits (SI).
+
+    The limits are checked once, at construction, by a dry run of the
+    public :func:`point_mass_step`; the step then calls its row function
+    per equipped vehicle, which does not check again.
+    """
 
     vehicles: list[str]
     equipped: list[bool]
@@ -47,6 +56,25 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True):
             speed_max_mps=lim.speed_max_mps,
         )
 
+    def __post_init__(self) -> None:
+        point_mass_step(np.zeros((1, 3)), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *self.model_params[:-1],
+                        min_turn_speed_mps=self.model_params[-1])
+
+    @cached_property
+    def model_params(self) -> tuple[float, ...]:
+        """The constant arguments of :func:`point_mass_row` from ``dt``, in its order."""
+        return (self.dt_ns * 1e-9, self.roll_tau_s, self.speed_tau_s, self.roll_max_rad, self.flight_path_max_rad,
+                self.speed_min_mps, self.speed_max_mps, MIN_TURN_SPEED_MPS)
+
+    @cached_property
+    def equipped_rows(self) -> list[int]:
+        return [k for k, e in enumerate(self.equipped) if e]
+
+    @cached_property
+    def free_rows(self) -> np.ndarray:
+        """Rows of the non-cooperative vehicles, an index array."""
+        return np.flatnonzero(~np.array(self.equipped, dtype=bool))
+
 
 class SimState(msgspec.Struct, frozen=True, kw_only=True):
     """Tick and the arrays of every vehicle (rows in scenario order).
@@ -66,16 +94,18 @@ class SimState(msgspec.Struct, frozen=True, kw_only=True):
 
 def _truths(state: SimState, config: SimConfig) -> list[VehicleState]:
     stamp = state.tick * config.dt_ns
+    position, velocity = state.position.tolist(), state.velocity.tolist()
+    heading, gamma, roll = state.heading.tolist(), state.gamma.tolist(), state.roll.tolist()
     return [
         VehicleState(
             header=Header(stamp_ns=stamp, seq=state.tick, source="sim"),
             vehicle=vid,
-            position=state.position[k].tolist(),
-            velocity=state.velocity[k].tolist(),
-            speed_mps=float(np.linalg.norm(state.velocity[k])),
-            heading_rad=float(state.heading[k]),
-            flight_path_rad=float(state.gamma[k]),
-            roll_rad=float(state.roll[k]),
+            position=position[k],
+            velocity=velocity[k],
+            speed_mps=math.sqrt(velocity[k][0] ** 2 + velocity[k][1] ** 2 + velocity[k][2] ** 2),
+            heading_rad=heading[k],
+            flight_path_rad=gamma[k],
+            roll_rad=roll[k],
             equipped=config.equipped[k],
         )
         for k, vid in enumerate(config.vehicles)
@@ -95,31 +125,30 @@ def init(scenario: Scenario, config: SimConfig):
 
 
 def step(state: SimState, commands: dict[str, AvoidanceCommand], config: SimConfig):
-    """Advance one tick. An equipped vehicle without a command holds wings level, pitch and speed."""
-    dt = config.dt_ns * 1e-9
-    eq = np.array(config.equipped, dtype=bool)
-    position, velocity = state.position.copy(), state.velocity.copy()
-    speed, heading, gamma, roll = state.speed.copy(), state.heading.copy(), state.gamma.copy(), state.roll.copy()
-    free = ~eq
-    if free.any():
-        position[free] = straight_step(state.position[free], state.velocity[free], dt)
-    if eq.any():
-        idx = np.flatnonzero(eq)
-        roll_cmd = np.zeros(idx.size)
-        q_cmd = np.zeros(idx.size)
-        v_cmd = state.speed[idx].copy()
-        for j, k in enumerate(idx):
-            cmd = commands.get(config.vehicles[k])
-            if cmd is not None:
-                roll_cmd[j], q_cmd[j], v_cmd[j] = cmd.roll_cmd_rad, cmd.pitch_rate_cmd_radps, cmd.speed_cmd_mps
-        pm = point_mass_step(
-            state.position[idx], state.speed[idx], state.heading[idx], state.gamma[idx], state.roll[idx],
-            roll_cmd, q_cmd, v_cmd, dt, config.roll_tau_s, config.speed_tau_s, config.roll_max_rad,
-            config.flight_path_max_rad, config.speed_min_mps, config.speed_max_mps,
+    """Advance one tick. An equipped vehicle without a command holds wings level, pitch and speed.
+
+    Equipped vehicles go one by one through the point-mass row function
+    (a few per scenario: batch arrays would cost more than the model).
+    """
+    position = state.position.copy()
+    velocity = state.velocity.copy()
+    speed, heading = state.speed.tolist(), state.heading.tolist()
+    gamma, roll = state.gamma.tolist(), state.roll.tolist()
+    free = config.free_rows
+    if free.size:
+        position[free] = straight_step(state.position[free], state.velocity[free], config.model_params[0])
+    for k in config.equipped_rows:
+        cmd = commands.get(config.vehicles[k])
+        if cmd is None:
+            roll_cmd, q_cmd, v_cmd = 0.0, 0.0, speed[k]
+        else:
+            roll_cmd, q_cmd, v_cmd = cmd.roll_cmd_rad, cmd.pitch_rate_cmd_radps, cmd.speed_cmd_mps
+        px, py, pz, speed[k], heading[k], gamma[k], roll[k] = point_mass_row(
+            *state.position[k].tolist(), speed[k], heading[k], gamma[k], roll[k], float(roll_cmd), float(q_cmd),
+            float(v_cmd), *config.model_params,
         )
-        position[idx], speed[idx], heading[idx] = pm.position, pm.speed_mps, pm.heading_rad
-        gamma[idx], roll[idx] = pm.flight_path_rad, pm.roll_rad
-        velocity[idx] = velocity_from(pm.speed_mps, pm.heading_rad, pm.flight_path_rad)
-    new = SimState(tick=state.tick + 1, position=position, velocity=velocity, speed=speed,
-                   heading=heading, gamma=gamma, roll=roll)
+        position[k] = px, py, pz
+        velocity[k] = velocity_from_row(speed[k], heading[k], gamma[k])
+    new = SimState(tick=state.tick + 1, position=position, velocity=velocity, speed=np.array(speed),
+                   heading=np.array(heading), gamma=np.array(gamma), roll=np.array(roll))
     return new, _truths(new, config)

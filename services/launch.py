@@ -27,6 +27,7 @@ from services.simulate import Collector, Flight
 
 STARTUP_TIMEOUT_S = 180.0
 STOP_TIMEOUT_S = 10.0
+SETTLE_S = 0.5
 
 
 def free_port() -> int:
@@ -150,9 +151,11 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
         progress, last_count = time.monotonic(), 0
         while True:
             with bus.lock:
-                if flight.complete():
-                    return flight
+                done = flight.complete()
                 count = len(flight.truths)
+            if done:
+                time.sleep(SETTLE_S)  # the last tick's scenes reach the recorder before anyone stops
+                return flight
             time.sleep(0.1)
             for c in children:
                 code = c.proc.poll()

@@ -34,9 +34,12 @@ class Flight:
         return round(self.scenario.duration_s / self.scenario.dt_s) * round(self.scenario.dt_s * 1e9)
 
     def complete(self) -> bool:
-        """Every vehicle's truth of the last tick has arrived."""
+        """Every vehicle's truth of the last tick has arrived, and every equipped vehicle's command for it."""
         last = self.final_stamp_ns()
-        return sum(t.header.stamp_ns == last for t in self.truths) == len(self.scenario.vehicles)
+        equipped = sum(v.equipped for v in self.scenario.vehicles)
+        return (sum(t.header.stamp_ns == last for t in self.truths[-len(self.scenario.vehicles):])
+                == len(self.scenario.vehicles)
+                and sum(c.header.stamp_ns == last for c in self.commands[-max(equipped, 1):]) == equipped)
 
     def consumed_commands(self) -> list[AvoidanceCommand]:
         """The commands the sim flew: those of every tick but the last."""

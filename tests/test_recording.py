@@ -1,0 +1,118 @@
+"""Recordings end to end: the golden replay, determinism, divergence, schemas of every channel."""
+
+import json
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from services.replay import replay
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "golden" / "paper_radar_12s.mcap"
+GOLDEN_SCENARIO = GOLDEN.with_suffix(".toml")
+
+
+def aca(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def channels(path):
+    """{topic: [message bytes in order]} of a recording, health beats left out (they carry wall time)."""
+    out: dict[str, list[bytes]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if "/health/" not in channel.topic:
+                out.setdefault(channel.topic, []).append(message.data)
+    return out
+
+
+def test_golden_replays_identically_in_process():
+    report = replay(GOLDEN, in_process=True)
+    assert report.identical_run and report.compared > 1000, report.to_dict()
+
+
+@pytest.mark.timeout(300)
+def test_golden_replays_identically_across_processes():
+    result = aca("replay", str(GOLDEN), "--json")
+    assert result.returncode == 0, result.stdout + result.stderr[-2000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["result"] == "identical" and report["compared"] == report["identical"] > 1000
+
+
+def test_replay_from_detections_reruns_estimation_onward():
+    report = replay(GOLDEN, stage="detections", in_process=True)
+    assert report.identical_run
+    assert report.compared < replay(GOLDEN, in_process=True).compared  # detections are inputs now
+
+
+def test_changed_reserve_diverges_at_the_first_assessed_track():
+    with open(GOLDEN, "rb") as f:
+        first = min(m.log_time for _, c, m in make_reader(f).iter_messages()
+                    if c.topic.endswith("/conflict/assessment") and json.loads(m.data)["assessments"])
+    result = aca("replay", str(GOLDEN), "--in-process", "--config", "reserve.extra_m=50", "--json")
+    assert result.returncode == 0, result.stderr  # a divergence was asked for: it is the result
+    d = json.loads(result.stdout.strip().splitlines()[-1])["first_divergence"]
+    assert d["topic"] == "assessment" and d["vehicle"] == "uav2" and d["stamp_ns"] == first
+    assert d["field"].startswith("$.assessments[0].reserve_m:")
+    assert "first divergence: assessment of uav2" in result.stdout
+
+
+@pytest.mark.timeout(600)
+def test_recording_twice_gives_identical_outputs_and_both_replay_identically(tmp_path):
+    paths, namespaces = [], []
+    for run in ("a", "b"):
+        path, ns = tmp_path / f"{run}.mcap", f"test/{uuid.uuid4().hex[:8]}"
+        result = aca("up", str(GOLDEN_SCENARIO), "--namespace", ns, "--record", str(path))
+        assert result.returncode == 0, result.stderr[-3000:]
+        paths.append(path)
+        namespaces.append(ns)
+
+    def strip(path, ns):  # the same keys under different namespaces
+        return {t.removeprefix(ns + "/"): msgs for t, msgs in channels(path).items()}
+
+    a, b = (strip(p, ns) for p, ns in zip(paths, namespaces))
+    assert a == b and len(a) == 8  # 2 truths, detections, tracks, assessment, command, scene, log
+    assert a == strip(GOLDEN, "aca")  # and the golden file is what this code records today
+    for path in paths:
+        assert replay(path, in_process=True).identical_run
+
+
+def test_every_golden_message_validates_against_its_channel_schema():
+    with open(GOLDEN, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data))
+                      for sid, s in summary.schemas.items()}
+        seen = set()
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None and schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            validators[schema.id].validate(json.loads(message.data))
+            seen.add(schema.name)
+    assert {"VehicleState", "Detections", "Tracks", "ConflictAssessment", "AvoidanceCommand", "Health",
+            "foxglove.SceneUpdate", "foxglove.Log"} <= seen
+
+
+def test_inspect_reports_the_golden_file():
+    result = aca("inspect", str(GOLDEN))
+    assert result.returncode == 0
+    assert "aca/uav2/viz/scene" in result.stdout and "foxglove.SceneUpdate" in result.stdout
+    assert "scenario = paper" in result.stdout
+
+
+def test_garbage_and_truncated_files_give_a_clear_error(tmp_path):
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap file at all" * 10)
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(GOLDEN.read_bytes()[: GOLDEN.stat().st_size // 2])
+    for path in (garbage, truncated):
+        result = aca("inspect", str(path))
+        assert result.returncode == 1 and "Traceback" not in result.stderr
+        assert str(path) in result.stderr
+        result = aca("replay", str(path), "--in-process")
+        assert result.returncode == 2 and "Traceback" not in result.stderr

@@ -240,6 +240,7 @@ class Assessment(Struct, frozen=True, kw_only=True):
     ]
     reserve_m: Annotated[float, Meta(description="Reserve radius S' used, m.")]
 
+    range_m: Annotated[float, Meta(description="Current distance to the track, m (the separation to plot).")] = 0.0
 
 class ConflictAssessment(Struct, frozen=True, kw_only=True):
     """The own vehicle's conflict assessment against every current track."""

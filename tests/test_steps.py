@@ -65,7 +65,7 @@ def test_threat_levels():
                                                          THREAT_EMERGENCY]
     head_on = out.assessments[0]
     assert head_on.conflict and head_on.t_cpa_s == 50.0 and head_on.t_in_s == pytest.approx(48.125)
-    assert head_on.reserve_m == pytest.approx(175.0)
+    assert head_on.reserve_m == pytest.approx(175.0) and head_on.range_m == 4000.0
     assert out.assessments[2].t_in_s is not None and not out.assessments[2].conflict
     assert "t_in_s" not in __import__("msgspec").json.encode(out.assessments[2]).decode()
 

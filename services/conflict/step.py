@@ -89,11 +89,12 @@ def step(state: ConflictState, own: VehicleState, tracks: Tracks, config: Confli
             conflict, t_cpa, d_cpa, t_in, t_out = detect_row(
                 *r, *u, config.separation_m, config.lookahead_s, config.half_height_m)
             proximate = detect_row(*r, *u, reserve, config.lookahead_s, math.inf)[0]
-            inside = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) < reserve
+            distance = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            inside = distance < reserve
             assessments.append(Assessment(
                 track_id=track.track_id, conflict=conflict, t_cpa_s=t_cpa, d_cpa_m=d_cpa,
                 threat_level=_threat_level(inside, conflict, proximate), reserve_m=reserve,
-                t_in_s=t_in if conflict else UNSET, t_out_s=t_out if conflict else UNSET,
+                t_in_s=t_in if conflict else UNSET, t_out_s=t_out if conflict else UNSET, range_m=distance,
             ))
     out = ConflictAssessment(
         header=Header(stamp_ns=tracks.header.stamp_ns, seq=state.seq, source="conflict"),

@@ -69,15 +69,20 @@ def cmd_demo(args) -> int:
         sys.exit("aca demo: paper.toml already has a [sensors] section")
     scenario_path = out / "paper_radar.toml"
     scenario_path.write_text(paper + '\n[sensors]\nkind = "radar"   # added by aca demo: the noisy radar\n')
+    recording = Path(args.record)
+    recording.parent.mkdir(parents=True, exist_ok=True)
     try:
-        flight = up(str(scenario_path), out=out)
+        flight = up(str(scenario_path), out=out, record=recording)
     except LaunchError as exc:
         print(f"aca demo: FAILED: {exc}", file=sys.stderr)
         return 1
     s = write_report(out, flight.scenario, flight.truths, flight.consumed_commands())
     v = next(iter(s["vehicles"].values()))
+    from services.graph import instances
+
+    processes = len(instances(flight.scenario)) + 2  # and a router and the recorder
     print(f"paper encounter, noisy radar, {len(flight.truths) // len(flight.scenario.vehicles)} ticks "
-          f"across {4 * len(s['vehicles']) + 2} processes")
+          f"across {processes} processes")
     print(f"  minimum separation {s['min_separation_m']:.1f} m (safety interval {s['separation_minimum_m']:.0f} m)"
           f" at t = {s['min_separation_t_s']:.1f} s; loss of separation: {'YES' if s['loss_of_separation'] else 'no'}")
     print(f"  largest roll command {s['max_abs_roll_cmd_deg']:.1f} deg (limit {s['roll_limit_deg']:.0f}), "
@@ -85,6 +90,8 @@ def cmd_demo(args) -> int:
     print(f"  time avoiding {v['time_in_mode_s'].get('avoid', 0.0):.1f} s, largest route deviation "
           f"{v['max_route_deviation_m']:.0f} m, rejoined route: {'yes' if v['rejoined_route'] else 'NO'}")
     print(f"  summary.json, trajectory.csv, figures and logs in {out}/")
+    print(f"  recording: {recording} (aca inspect / aca replay it, or open it in Foxglove with "
+          f"deploy/foxglove/layout.json)")
     ok = not s["loss_of_separation"] and s["commands_within_limits"] and v["rejoined_route"]
     return 0 if ok else 1
 
@@ -215,18 +222,21 @@ def cmd_replay(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    if args.suite == "pipeline":
-        from services.bench_pipeline import bench_pipeline
+    """One benchmark, or every one in one run and one JSON object (each figure beside its floor)."""
+    from services.bench import bench_core
+    from services.bench_pipeline import bench_pipeline
+    from services.recorder import bench_recorder
 
-        result = bench_pipeline(ticks=300 if args.quick else 1500)
+    suites = {
+        "core": lambda: bench_core(quick=args.quick),
+        "pipeline": lambda: bench_pipeline(ticks=300 if args.quick else 1500),
+        "recorder": lambda: bench_recorder(n=20_000 if args.quick else 200_000),
+    }
+    if args.suite == "all":
+        result = {name: run() for name, run in suites.items()}
     else:
-        from services.bench import bench_core
-
-        result = bench_core(quick=args.quick)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(json.dumps(result, indent=2))
+        result = suites[args.suite]()
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
 
 
@@ -236,6 +246,8 @@ def parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("demo", help="the paper's encounter with the noisy radar, over Zenoh, one process per service")
     s.add_argument("--out", default="out/demo", help="output directory (default: out/demo)")
+    s.add_argument("--record", default="recordings/demo-paper-radar.mcap",
+                   help="the recording (default: recordings/demo-paper-radar.mcap)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", help="fly a scenario in-process; write summary, trajectory and figures")
@@ -295,7 +307,8 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_router)
 
     s = sub.add_parser("bench", help="benchmarks")
-    s.add_argument("suite", choices=["core", "pipeline"], help="which benchmark")
+    s.add_argument("suite", nargs="?", default="all", choices=["all", "core", "pipeline", "recorder"],
+                   help="which benchmark (default: all of them, in one run)")
     s.add_argument("--json", action="store_true", help="one JSON object on one line")
     s.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
     s.set_defaults(func=cmd_bench)

@@ -115,3 +115,22 @@ def test_zenoh_bus_round_trip_on_loopback():
     finally:
         for bus in (a, b, router):
             bus.close()
+
+
+def test_node_rejects_implausible_values_foreign_vehicles_and_far_future_stamps():
+    bus = MemoryBus()
+    node = Node(summing_core(["a"]), bus, "ns", log=open("/dev/null", "w"))
+    k = key("truth", "a", "ns")
+    bus.publish(k, ENC.encode(truth("a", 10)))
+    fast = msgspec.structs.replace(truth("a", 20), velocity=[1e9, 0.0, 0.0])
+    bus.publish(k, ENC.encode(fast))
+    bus.publish(k, ENC.encode(truth("a", 30)).replace(b'"position":[0.0', b'"position":[1e300'))
+    bus.publish(k, ENC.encode(truth("b", 40)))                       # someone else's state on a's key
+    bus.publish(k, ENC.encode(truth("a", 10 + 61_000_000_000)))      # a clock gone wrong
+    bus.publish(k, ENC.encode(truth("a", 50)))
+    assert node.state == [(10, 0.0), (50, 0.0)]
+    reasons = list(node.rejects)
+    assert reasons[0] == "truth: `$.velocity[0]` = 1000000000.0: beyond ±10000 mps"
+    assert reasons[1].startswith("truth: `$.position[0]` = 1e+300: beyond")
+    assert reasons[2] == "truth: `vehicle` 'b' on the key of 'a'"
+    assert "more than 60 s after the last" in reasons[3]

@@ -3,9 +3,11 @@
 A node decodes each input with the typed decoder of its topic (built once),
 joins the inputs by stamp (it fires when it holds one message of every input
 slot for the same stamp), calls the core's step, and publishes the outputs.
-It never lets bad input through or down: an undecodable message, a stale or
-duplicate stamp, or a step that raises is rejected with a reason naming the
-field, counted by reason, and the node goes on. Everything here is
+It never lets bad input through or down: an undecodable message, a number
+that is not finite or not physical (:mod:`schemas.validate`), a message for
+another vehicle than its key's, a stale, duplicate or far-future stamp, or
+a step that raises is rejected with a reason naming the field, counted by
+reason, and the node goes on. Everything here is
 deterministic except the step timing it measures for health.
 """
 
@@ -17,11 +19,13 @@ from collections import Counter, deque
 
 import msgspec
 
-from schemas import TOPICS, Header, Health, RejectCount, key
+from schemas import TOPICS, Header, Health, RejectCount, first_invalid, key
 from services.graph import Core, Slot
 from services.runtime.bus import Bus
 
 REJECT_LOG_EVERY_S = 1.0
+MAX_STAMP_JUMP_NS = 60_000_000_000
+"""A stamp this far past the last one processed is a clock gone wrong, not the next tick."""
 
 
 class Node:
@@ -77,7 +81,19 @@ class Node:
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             self.reject(f"decode {slot.topic}: {exc}")
             return
+        bad = first_invalid(msg)
+        if bad is not None:
+            self.reject(f"{slot.topic}: {bad}")
+            return
+        vehicle = getattr(msg, "vehicle", slot.vehicle)
+        if vehicle != slot.vehicle:
+            self.reject(f"{slot.topic}: `vehicle` {vehicle!r} on the key of {slot.vehicle!r}")
+            return
         stamp = msg.header.stamp_ns
+        if self.last_stamp >= 0 and stamp - self.last_stamp > MAX_STAMP_JUMP_NS:
+            self.reject(f"{slot.topic}: `header.stamp_ns` {stamp} more than {MAX_STAMP_JUMP_NS * 1e-9:.0f} s "
+                        f"after the last ({self.last_stamp})")
+            return
         self.latest[slot] = msg
         if self.on_input is not None:
             self.on_input(slot, msg)

@@ -9,7 +9,9 @@ client → router → client leg.
 
 The floor, measured in the same run on the same router: four bare relay
 processes that forward bytes unchanged, in a chain of the same five hops,
-driven one message at a time with the same truth payload. Its latency is
+driven one message at a time with the same truth payload, in blocks that
+alternate with the pipeline's (every process up throughout), so both see
+the same machine. Its latency is
 what the transport alone costs; its rate the most ticks per second any
 lockstep chain of five hops could reach.
 """
@@ -67,84 +69,127 @@ class _TimedBus:
         self.bus.close()
 
 
-def _pipeline(endpoint: str, scenario_path: Path, ticks: int, log_dir: Path) -> dict:
-    scenario = load_scenario(scenario_path)
-    namespace = f"bench/{uuid.uuid4().hex[:8]}"
-    vehicle = next(v.id for v in scenario.vehicles if v.equipped)
-    children = [spawn(f"{s}-{vehicle}", aca("service", s, "--vehicle", vehicle, "--scenario", str(scenario_path),
-                                            "--connect", endpoint, "--listen", loopback_endpoint(),
-                                            "--namespace", namespace), log_dir)
-                for s in PIPELINE]
-    bus = ZenohBus(peer_config(endpoint))
-    try:
-        if not wait_until_up(bus, namespace, {(s, vehicle) for s in PIPELINE}, threading.Event(),
+class _Pipeline:
+    """The four service processes and this process as a lockstep sim that can pause between blocks.
+
+    The sim's step is gated: past the end of a block it keeps the commands
+    instead of stepping, and :meth:`run_block` resumes from them.
+    """
+
+    def __init__(self, endpoint: str, scenario_path: Path, bus: ZenohBus, log_dir: Path):
+        scenario = load_scenario(scenario_path)
+        self.namespace = f"bench/{uuid.uuid4().hex[:8]}"
+        self.vehicle = next(v.id for v in scenario.vehicles if v.equipped)
+        self.children = [spawn(f"{s}-{self.vehicle}", aca(
+            "service", s, "--vehicle", self.vehicle, "--scenario", str(scenario_path), "--connect", endpoint,
+            "--listen", loopback_endpoint(), "--namespace", self.namespace), log_dir) for s in PIPELINE]
+        self.bus, self.timed = bus, _TimedBus(bus, self.namespace)
+        sim = make_core("sim", scenario)
+        self._budget, self._held, self.done = 0, None, threading.Event()
+        real_step = sim.step
+
+        def gated(state, inputs):
+            if self._budget <= 0:
+                self._held = inputs
+                self.done.set()
+                return state, []
+            self._budget -= 1
+            return real_step(state, inputs)
+
+        sim.step = gated
+        self.node = Node(sim, self.timed, self.namespace)
+
+    def wait_up(self, log_dir: Path) -> None:
+        if not wait_until_up(self.bus, self.namespace, {(s, self.vehicle) for s in PIPELINE}, threading.Event(),
                              timeout_s=180.0):
             raise TimeoutError(f"services not up after 180 s; logs in {log_dir}")
-        timed = _TimedBus(bus, namespace)
-        node = Node(make_core("sim", scenario), timed, namespace)
+
+    def run_block(self, ticks: int) -> float:
+        """Fly ``ticks`` lockstep ticks; their wall time in s."""
+        self.done.clear()
         t0 = time.perf_counter()
-        with bus.lock:
-            node.start()
-        while True:
-            with bus.lock:
-                if node.state.tick >= ticks:
-                    break
-            time.sleep(0.01)
-        elapsed = time.perf_counter() - t0
-        warm = timed.latency_us[len(timed.latency_us) // 10:]  # drop the first 10 %: caches, JIT
-        return {"latency_us": _percentiles(warm), "lockstep_ticks_per_s": node.state.tick / elapsed}
-    finally:
-        stop_all(children)
-        bus.close()
+        with self.bus.lock:
+            self._budget = ticks
+            if self.node.state is None:
+                self._budget -= 1
+                self.node.start()
+            else:
+                held, self._held = self._held, None
+                self.node.run_step(held)
+        if not self.done.wait(60.0):
+            raise TimeoutError("pipeline stalled")
+        return time.perf_counter() - t0
 
 
-def _floor(endpoint: str, payload: bytes, messages: int, log_dir: Path) -> dict:
-    namespace = f"bench/{uuid.uuid4().hex[:8]}"
-    hop = [f"{namespace}/relay/{i}" for i in range(RELAYS + 1)]
-    children = [spawn(f"relay-{i}", [sys.executable, "-m", "services.bench_pipeline", "relay", hop[i], hop[i + 1],
-                                     endpoint], log_dir) for i in range(RELAYS)]
-    bus = ZenohBus(peer_config(endpoint))
-    try:
-        got = threading.Event()
-        bus.subscribe(hop[-1], lambda k, p: got.set())
+class _Relays:
+    """Four bare relay processes in a chain of the pipeline's five hops, driven one message at a time."""
+
+    def __init__(self, endpoint: str, bus: ZenohBus, payload: bytes, log_dir: Path):
+        namespace = f"bench/{uuid.uuid4().hex[:8]}"
+        self.hop = [f"{namespace}/relay/{i}" for i in range(RELAYS + 1)]
+        self.children = [spawn(f"relay-{i}", [sys.executable, "-m", "services.bench_pipeline", "relay",
+                                              self.hop[i], self.hop[i + 1], endpoint], log_dir)
+                         for i in range(RELAYS)]
+        self.bus, self.payload, self.got = bus, payload, threading.Event()
+        bus.subscribe(self.hop[-1], lambda k, p: self.got.set())
+
+    def wait_up(self) -> None:
         deadline = time.monotonic() + 60
-        while not got.wait(0.2):  # until the chain is connected end to end
+        while not self.got.wait(0.2):  # until the chain is connected end to end
             if time.monotonic() > deadline:
                 raise TimeoutError("relay chain did not connect")
-            bus.publish(hop[0], payload)
-        time.sleep(0.5)
-        samples = []
+            self.bus.publish(self.hop[0], self.payload)
+
+    def run_block(self, messages: int, samples: list[float]) -> float:
+        """Drive ``messages`` round trips one at a time; their wall time in s."""
         t_start = time.perf_counter()
         for _ in range(messages):
-            got.clear()
+            self.got.clear()
             t0 = time.perf_counter()
-            bus.publish(hop[0], payload)
-            if not got.wait(10.0):
+            with self.bus.lock:
+                self.bus.publish(self.hop[0], self.payload)
+            if not self.got.wait(10.0):
                 raise TimeoutError("relay chain lost a message")
             samples.append((time.perf_counter() - t0) * 1e6)
-        elapsed = time.perf_counter() - t_start
-        return {"floor_us": _percentiles(samples[messages // 10:]), "floor_ticks_per_s": messages / elapsed}
-    finally:
-        stop_all(children)
-        bus.close()
+        return time.perf_counter() - t_start
 
 
-def bench_pipeline(ticks: int = 1500) -> dict:
-    """Pipeline figures and their floor, measured in one run (a router of our own on loopback)."""
+def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
+    """Pipeline figures and their floor, interleaved in blocks so both see the same machine."""
     log_dir = Path(tempfile.mkdtemp(prefix="aca-bench-"))
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = spawn("router", aca("router", "--listen", endpoint), log_dir)
+    children = [spawn("router", aca("router", "--listen", endpoint), log_dir)]
+    bus = None
     try:
         wait_for_port(port, time.monotonic() + 30)
-        scenario = load_scenario(SCENARIO)
-        sim = make_core("sim", scenario)
-        _, truths = sim.start(None)
-        payload = msgspec.json.encode(truths[0])
-        result = _pipeline(endpoint, SCENARIO, ticks, log_dir)
-        result.update(_floor(endpoint, payload, ticks, log_dir))
+        bus = ZenohBus(peer_config(endpoint))
+        pipeline = _Pipeline(endpoint, SCENARIO, bus, log_dir)
+        _, truths = make_core("sim", load_scenario(SCENARIO)).start(None)
+        relays = _Relays(endpoint, bus, msgspec.json.encode(truths[0]), log_dir)
+        children += pipeline.children + relays.children
+        pipeline.wait_up(log_dir)
+        relays.wait_up()
+        per_block = max(1, ticks // blocks)
+        pipeline.run_block(per_block)  # warm-up of both, not counted
+        relays.run_block(per_block, [])
+        warm = len(pipeline.timed.latency_us)
+        floor_us: list[float] = []
+        pipe_s = floor_s = 0.0
+        for _ in range(blocks):
+            pipe_s += pipeline.run_block(per_block)
+            floor_s += relays.run_block(per_block, floor_us)
+        latency = pipeline.timed.latency_us[warm:]
     finally:
-        stop_all([router])
+        stop_all(children)
+        if bus is not None:
+            bus.close()
+    result = {
+        "latency_us": _percentiles(latency),
+        "lockstep_ticks_per_s": per_block * blocks / pipe_s,
+        "floor_us": _percentiles(floor_us),
+        "floor_ticks_per_s": per_block * blocks / floor_s,
+    }
     result["latency_vs_floor_p50"] = result["latency_us"]["p50"] / result["floor_us"]["p50"]
     result["lockstep_vs_floor_rate"] = result["lockstep_ticks_per_s"] / result["floor_ticks_per_s"]
     result["targets_met"] = {
@@ -152,7 +197,7 @@ def bench_pipeline(ticks: int = 1500) -> dict:
         "p99_under_2ms": result["latency_us"]["p99"] < 2000.0,
         "lockstep_at_least_half_floor": result["lockstep_vs_floor_rate"] >= 0.5,
     }
-    result["ticks"] = ticks
+    result["ticks"] = per_block * blocks
     return result
 
 

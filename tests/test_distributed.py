@@ -14,6 +14,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "deploy" / "scenarios"
@@ -124,3 +125,21 @@ def test_killed_service_fails_the_launch_loudly(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.timeout(240)
+def test_realtime_run_paces_on_the_wall_clock_and_measures_latency(tmp_path):
+    path = scenario(tmp_path, "paper", duration=6.0)
+    out, rec = tmp_path / "rt", tmp_path / "rt.mcap"
+    started = time.monotonic()
+    up = run(["up", str(path), "--realtime", "--namespace", namespace(), "--out", str(out), "--record", str(rec)],
+             timeout=200)
+    assert up.returncode == 0, up.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["loss_of_separation"]
+    assert time.monotonic() - started >= 6.0  # 6 s of scenario took at least 6 s of wall time
+    with open(rec, "rb") as f:
+        sim_health = [json.loads(m.data) for _, c, m in make_reader(f).iter_messages()
+                      if c.topic.endswith("/world/health/sim")]
+    last = sim_health[-1]
+    assert 0 < last["latency_p50_us"] <= last["latency_p99_us"] < 1e6

@@ -1,0 +1,585 @@
+"""Minimum-deviation velocity outside the union of several intruders' collision cones.
+
+One own UAV, K intruders. Intruder ``k`` defines, in velocity space, the cone
+of apex ``v_i,k``, axis ``e_k = unit(p_i,k - p_o)`` and half-angle
+``alpha_k = asin(S'_k / |r_k|)``: ``v`` is inside iff ``u = v - v_i,k``
+satisfies Theorem 1 with radius ``S'_k`` (:func:`geometry.in_cone_row`). Its
+surface (the nappe that matters) is the zero set of
+
+    g_k(v) = e_k . (v - v_i,k) - cos(alpha_k) |v - v_i,k|,
+
+negative outside, positive inside. A cone is *triggered* when the desired
+velocity's relative path enters intruder ``k``'s reserve sphere within the
+look-ahead (``t_in <= T``, exactly :func:`resolution.resolve_row`'s trigger);
+untriggered cones do not constrain the answer.
+
+The problem is ``min |v - v_d|`` over ``v`` outside every triggered cone.
+
+Why the candidate set is exact (without speed limits). The feasible set is
+closed; its boundary is made of pieces of cone surfaces. A minimiser ``v*``
+either is ``v_d`` (feasible already) or lies on the boundary, where it is
+on one surface (smooth there: it is the nearest point of that surface, a
+local minimum of the distance to one cone, which for a circular cone seen
+from inside is unique and is the tangent solution of eq. 25), on exactly two
+surfaces (a critical point of the distance on their intersection curve,
+i.e. a KKT point of ``g_j = g_k = 0``), or on three or more (an isolated
+vertex: three surfaces in 3-D meet in finitely many points). Apexes are not
+candidates of their own: an apex is never a local minimum of the distance
+to a cone from a point inside it (the generator nearest ``u_d`` descends).
+So the minimum over
+
+1. ``v_d`` itself, when no cone is triggered;
+2. each triggered cone's projection (:func:`resolution.resolve_row`, speed
+   limits included), kept if outside every other triggered cone;
+3. each pair's KKT points of ``min |v - v_d|^2 s.t. g_j = g_k = 0``, found
+   by Newton on the 5x5 KKT system (after a Gauss-Newton restoration onto
+   the curve) from five deterministic seeds: ``v_d`` itself and the two
+   tangent points of each cone in the plane of ``u_d`` and ``r`` (the
+   projection and its mirror image), converged to a step below
+   ``1e-12 * scale``, kept if outside every other triggered cone;
+4. each triple's vertices ``g_j = g_k = g_m = 0`` (Newton on the 3x3 system,
+   seeded by the pairwise points of its three pairs), kept if outside every
+   other triggered cone;
+
+is the global optimum whenever Newton reaches the relevant KKT point/vertex
+(up to 1e-12 relative), which the seeds make the rule, not a theorem: an
+intersection curve has at most two branches on the upper nappes and each
+seed set brackets both sides. Quadruple points need four surfaces through
+one point of 3-D space, a non-generic coincidence, so they are not
+enumerated (a quadruple point is also a triple point of any three of its
+cones, and is found as such). The winner is the smallest ``|v - v_d|``, ties
+to the earliest candidate in the order above (intruder order, pairs and
+triples lexicographic, seeds in the order listed).
+
+Speed limits ``V_min <= |v| <= V_max``: single projections use
+resolve_row's exact ray window; a pairwise point outside the window is moved
+along its intersection curve to the violated limit (Newton on ``g_j = g_k =
+0, |v| = L`` from the point and from the point rescaled to ``|v| = L``); a
+triple vertex outside the window is dropped. Every candidate's speed is then
+re-checked. With limits the answer is the best of this set, not the proven
+optimum over cones-and-speed-shell (resolve_row makes the same documented
+choice for one intruder).
+
+Emergency: an intruder already inside its reserve (``|r_k| < S'_k``) ->
+``V_max (-e_r)`` away from the nearest such intruder (smallest ``|r_k|``,
+then lowest index), as in resolve_row; when no candidate is feasible, the
+same escape from the most urgent triggered intruder (earliest reserve entry
+``t_in``, then lowest index). ``V_max`` infinite: ``|v_d|``.
+
+With one intruder the answer is exactly resolve_row's (same code path, same
+arithmetic; tested bit for bit). Only triggered cones constrain the answer,
+so the result may enter the cone of an intruder whose conflict with ``v_d``
+lay beyond the look-ahead; the ``active`` output says which cones were used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ._arrays import vectors
+from .geometry import INF, in_cone_row, quadratic_interval
+from .resolution import (
+    DEFAULT_SPECIAL_TOL_RAD, MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, _right_of, _unit_normal, resolve_row,
+)
+
+__all__ = ["resolve_many", "resolve_many_batch", "MODE_NONE", "MODE_TANGENT", "MODE_EMERGENCY"]
+
+_N_SEEDS = 5
+_STEP_TOL = 1e-12
+_RES_TOL = 1e-9
+_MAX_ITER = 80
+
+
+@njit(cache=True)
+def _solve(a, b, n):
+    """Solve ``a x = b`` (n x n, n <= 5) in place by partial pivoting; False when singular."""
+    amax = 0.0
+    for i in range(n):
+        for j in range(n):
+            amax = max(amax, abs(a[i, j]))
+    if amax == 0.0:
+        return False
+    for col in range(n):
+        piv = col
+        best = abs(a[col, col])
+        for i in range(col + 1, n):
+            if abs(a[i, col]) > best:
+                best, piv = abs(a[i, col]), i
+        if best <= 1e-14 * amax:
+            return False
+        if piv != col:
+            for j in range(n):
+                a[col, j], a[piv, j] = a[piv, j], a[col, j]
+            b[col], b[piv] = b[piv], b[col]
+        for i in range(col + 1, n):
+            f = a[i, col] / a[col, col]
+            if f != 0.0:
+                for j in range(col, n):
+                    a[i, j] -= f * a[col, j]
+                b[i] -= f * b[col]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= a[i, j] * b[j]
+        b[i] = s / a[i, i]
+    return True
+
+
+@njit(cache=True, inline="always")
+def _cone_g(v, apex, e, c, grad):
+    """``g(v) = e.u - c|u|`` with ``u = v - apex``, its gradient into ``grad``; ``|u|`` (0: apex)."""
+    ux, uy, uz = v[0] - apex[0], v[1] - apex[1], v[2] - apex[2]
+    w = np.sqrt(ux * ux + uy * uy + uz * uz)
+    if w == 0.0:
+        return 0.0, 0.0
+    grad[0] = e[0] - c * ux / w
+    grad[1] = e[1] - c * uy / w
+    grad[2] = e[2] - c * uz / w
+    return e[0] * ux + e[1] * uy + e[2] * uz - c * w, w
+
+
+@njit(cache=True, inline="always")
+def _add_hessian(m, v, apex, c, lam):
+    """``m -= lam * Hess g``, ``Hess g = -c (I - uu^T/|u|^2) / |u|``."""
+    ux, uy, uz = v[0] - apex[0], v[1] - apex[1], v[2] - apex[2]
+    w = np.sqrt(ux * ux + uy * uy + uz * uz)
+    u = (ux / w, uy / w, uz / w)
+    f = lam * c / w
+    for i in range(3):
+        for j in range(3):
+            m[i, j] += f * ((1.0 if i == j else 0.0) - u[i] * u[j])
+
+
+@njit(cache=True)
+def _pair_point(v_d, apex, e, c, j, k, seed, scale, out):
+    """A KKT point of ``min |v - v_d|^2, g_j = g_k = 0`` from ``seed`` into ``out``; True if converged."""
+    v = seed.copy()
+    a1 = np.empty(3)
+    a2 = np.empty(3)
+    cap = 2.0 * scale
+    # Gauss-Newton restoration onto the intersection curve (minimum-norm steps).
+    for _ in range(_MAX_ITER):
+        g1, w1 = _cone_g(v, apex[j], e[j], c[j], a1)
+        g2, w2 = _cone_g(v, apex[k], e[k], c[k], a2)
+        if w1 <= 1e-12 * scale or w2 <= 1e-12 * scale:
+            return False
+        if abs(g1) <= 1e-13 * scale and abs(g2) <= 1e-13 * scale:
+            break
+        m11 = a1[0] * a1[0] + a1[1] * a1[1] + a1[2] * a1[2]
+        m12 = a1[0] * a2[0] + a1[1] * a2[1] + a1[2] * a2[2]
+        m22 = a2[0] * a2[0] + a2[1] * a2[1] + a2[2] * a2[2]
+        det = m11 * m22 - m12 * m12
+        if det <= 1e-14 * m11 * m22:
+            return False
+        y1 = (m22 * g1 - m12 * g2) / det
+        y2 = (m11 * g2 - m12 * g1) / det
+        dv = -(y1 * a1 + y2 * a2)
+        n = np.sqrt(dv @ dv)
+        if n > cap:
+            dv *= cap / n
+        v += dv
+    # Multipliers by least squares, then Newton on the KKT system.
+    _cone_g(v, apex[j], e[j], c[j], a1)
+    _cone_g(v, apex[k], e[k], c[k], a2)
+    wv = v - v_d
+    m11, m12, m22 = a1 @ a1, a1 @ a2, a2 @ a2
+    det = m11 * m22 - m12 * m12
+    if det <= 1e-14 * m11 * m22:
+        return False
+    b1, b2 = a1 @ wv, a2 @ wv
+    lam1 = (m22 * b1 - m12 * b2) / det
+    lam2 = (m11 * b2 - m12 * b1) / det
+    jac = np.empty((5, 5))
+    rhs = np.empty(5)
+    converged = False
+    for _ in range(_MAX_ITER):
+        g1, w1 = _cone_g(v, apex[j], e[j], c[j], a1)
+        g2, w2 = _cone_g(v, apex[k], e[k], c[k], a2)
+        if w1 <= 1e-12 * scale or w2 <= 1e-12 * scale:
+            return False
+        jac[:, :] = 0.0
+        for i in range(3):
+            jac[i, i] = 1.0
+        _add_hessian(jac, v, apex[j], c[j], lam1)
+        _add_hessian(jac, v, apex[k], c[k], lam2)
+        for i in range(3):
+            jac[i, 3] = -a1[i]
+            jac[i, 4] = -a2[i]
+            jac[3, i] = a1[i]
+            jac[4, i] = a2[i]
+            rhs[i] = -(v[i] - v_d[i] - lam1 * a1[i] - lam2 * a2[i])
+        rhs[3] = -g1
+        rhs[4] = -g2
+        if not _solve(jac, rhs, 5):
+            return False
+        n = np.sqrt(rhs[0] ** 2 + rhs[1] ** 2 + rhs[2] ** 2)
+        f = 1.0 if n <= cap else cap / n
+        for i in range(3):
+            v[i] += f * rhs[i]
+        lam1 += f * rhs[3]
+        lam2 += f * rhs[4]
+        if n <= _STEP_TOL * scale:
+            converged = True
+            break
+    if not converged:
+        return False
+    g1, w1 = _cone_g(v, apex[j], e[j], c[j], a1)
+    g2, w2 = _cone_g(v, apex[k], e[k], c[k], a2)
+    res = 0.0
+    for i in range(3):
+        res = max(res, abs(v[i] - v_d[i] - lam1 * a1[i] - lam2 * a2[i]))
+    if abs(g1) > _RES_TOL * scale or abs(g2) > _RES_TOL * scale or res > _RES_TOL * scale:
+        return False
+    out[:] = v
+    return True
+
+
+@njit(cache=True)
+def _vertex(apex, e, c, j, k, m, speed, seed, scale, out):
+    """A root of ``g_j = g_k = 0`` and ``g_m = 0`` (``m >= 0``) or ``|v| = speed`` (``m < 0``)."""
+    v = seed.copy()
+    jac = np.empty((3, 3))
+    rhs = np.empty(3)
+    grad = np.empty(3)
+    cap = 2.0 * scale
+    converged = False
+    for _ in range(_MAX_ITER):
+        for row in range(3):
+            if row == 2 and m < 0:
+                rhs[2] = -0.5 * (v @ v - speed * speed) / speed
+                for i in range(3):
+                    jac[2, i] = v[i] / speed
+                continue
+            q = j if row == 0 else (k if row == 1 else m)
+            g, w = _cone_g(v, apex[q], e[q], c[q], grad)
+            if w <= 1e-12 * scale:
+                return False
+            rhs[row] = -g
+            for i in range(3):
+                jac[row, i] = grad[i]
+        if not _solve(jac, rhs, 3):
+            return False
+        n = np.sqrt(rhs @ rhs)
+        f = 1.0 if n <= cap else cap / n
+        v += f * rhs
+        if n <= _STEP_TOL * scale:
+            converged = True
+            break
+    if not converged:
+        return False
+    for row in range(3):
+        if row == 2 and m < 0:
+            if abs(np.sqrt(v @ v) - speed) > _RES_TOL * scale:
+                return False
+            continue
+        q = j if row == 0 else (k if row == 1 else m)
+        g, w = _cone_g(v, apex[q], e[q], c[q], grad)
+        if w <= 1e-12 * scale or abs(g) > _RES_TOL * scale:
+            return False
+    out[:] = v
+    return True
+
+
+@njit(cache=True, inline="always")
+def _outside_others(v, p_o, p_i, v_i, reserve, trig, n, s1, s2, s3):
+    """True when ``v`` is outside every triggered cone other than s1, s2, s3."""
+    for q in range(n):
+        if not trig[q] or q == s1 or q == s2 or q == s3:
+            continue
+        if in_cone_row(p_i[q, 0] - p_o[0], p_i[q, 1] - p_o[1], p_i[q, 2] - p_o[2],
+                       v[0] - v_i[q, 0], v[1] - v_i[q, 1], v[2] - v_i[q, 2], reserve[q]):
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _speed_ok(v, v_min, v_max):
+    s = np.sqrt(v @ v)
+    return v_min * (1.0 - 1e-12) <= s <= v_max * (1.0 + 1e-12)
+
+
+@njit(cache=True, inline="always")
+def _tangent_seed(v_d, apex, ex, ey, ez, c, sin_a, side, special_tol, out):
+    """The tangent point of one cone in the plane of ``u_d`` and ``e`` on ``side`` (no speed limits)."""
+    ux, uy, uz = v_d[0] - apex[0], v_d[1] - apex[1], v_d[2] - apex[2]
+    a = ux * ex + uy * ey + uz * ez
+    px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
+    w = np.sqrt(px * px + py * py + pz * pz)
+    if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
+        px, py, pz = _right_of(ex, ey, ez, v_d[0], v_d[1])
+    else:
+        px, py, pz = _unit_normal(px, py, pz, ex, ey, ez)
+    tx, ty, tz = c * ex + side * sin_a * px, c * ey + side * sin_a * py, c * ez + side * sin_a * pz
+    s = ux * tx + uy * ty + uz * tz
+    if s < 0.0:
+        s = 0.0
+    out[0], out[1], out[2] = apex[0] + s * tx, apex[1] + s * ty, apex[2] + s * tz
+
+
+@njit(cache=True)
+def _consider(v, v_d, best, best_d2):
+    """``(v, |v - v_d|^2)`` when strictly better than ``best_d2`` (earliest candidate wins ties)."""
+    dx, dy, dz = v[0] - v_d[0], v[1] - v_d[1], v[2] - v_d[2]
+    d2 = dx * dx + dy * dy + dz * dz
+    if d2 < best_d2:
+        best[:] = v
+        return d2
+    return best_d2
+
+
+@njit(cache=True)
+def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol, out_v, active):
+    """One own UAV against intruders ``0..n-1``: the mode, ``out_v`` and ``active`` filled in."""
+    for q in range(active.shape[0]):
+        active[q] = False
+    if n == 1:  # the single-intruder kernel, bit for bit
+        m, x, y, z = resolve_row(p_o[0], p_o[1], p_o[2], v_d[0], v_d[1], v_d[2],
+                                 p_i[0, 0], p_i[0, 1], p_i[0, 2], v_i[0, 0], v_i[0, 1], v_i[0, 2],
+                                 reserve[0], horizon, v_min, v_max, special_tol, 0.0, 0.0, 0.0)
+        out_v[0], out_v[1], out_v[2] = x, y, z
+        active[0] = m != MODE_NONE
+        return m
+    speed = v_max if v_max < INF else np.sqrt(v_d @ v_d)
+    # Inside a reserve: escape the nearest such intruder.
+    inside, inside_d = -1, INF
+    for q in range(n):
+        rx, ry, rz = p_i[q, 0] - p_o[0], p_i[q, 1] - p_o[1], p_i[q, 2] - p_o[2]
+        dist = np.sqrt(rx * rx + ry * ry + rz * rz)
+        if dist < reserve[q] and dist < inside_d:
+            inside, inside_d = q, dist
+    trig = np.zeros(n, np.bool_)
+    apex = np.empty((n, 3))
+    e = np.empty((n, 3))
+    c = np.empty(n)
+    sin_a = np.empty(n)
+    urgent, urgent_t = -1, INF
+    n_trig = 0
+    if inside < 0:
+        for q in range(n):
+            rx, ry, rz = p_i[q, 0] - p_o[0], p_i[q, 1] - p_o[1], p_i[q, 2] - p_o[2]
+            ux, uy, uz = v_d[0] - v_i[q, 0], v_d[1] - v_i[q, 1], v_d[2] - v_i[q, 2]
+            rr = rx * rx + ry * ry + rz * rz
+            lo, hi = quadratic_interval(rr, rx * ux + ry * uy + rz * uz, ux * ux + uy * uy + uz * uz,
+                                        reserve[q] * reserve[q])
+            if lo < hi and lo < horizon and hi > 0.0:
+                trig[q] = True
+                n_trig += 1
+                if lo < urgent_t:
+                    urgent, urgent_t = q, lo
+            dist = np.sqrt(rr)
+            apex[q, 0], apex[q, 1], apex[q, 2] = v_i[q, 0], v_i[q, 1], v_i[q, 2]
+            e[q, 0], e[q, 1], e[q, 2] = rx / dist, ry / dist, rz / dist
+            sin_a[q] = reserve[q] / dist
+            c[q] = np.sqrt(max(1.0 - sin_a[q] * sin_a[q], 0.0))
+    if inside >= 0:
+        esc = inside
+        for q in range(n):
+            rx, ry, rz = p_i[q, 0] - p_o[0], p_i[q, 1] - p_o[1], p_i[q, 2] - p_o[2]
+            active[q] = np.sqrt(rx * rx + ry * ry + rz * rz) < reserve[q]
+    elif n_trig == 0:
+        out_v[:] = v_d
+        return MODE_NONE
+    else:
+        for q in range(n):
+            active[q] = trig[q]
+        best = np.empty(3)
+        best_d2 = INF
+        cand = np.empty(3)
+        # 2. single projections.
+        for q in range(n):
+            if not trig[q]:
+                continue
+            m, x, y, z = resolve_row(p_o[0], p_o[1], p_o[2], v_d[0], v_d[1], v_d[2],
+                                     p_i[q, 0], p_i[q, 1], p_i[q, 2], v_i[q, 0], v_i[q, 1], v_i[q, 2],
+                                     reserve[q], horizon, v_min, v_max, special_tol, 0.0, 0.0, 0.0)
+            if m != MODE_TANGENT:
+                continue
+            cand[0], cand[1], cand[2] = x, y, z
+            if _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, q, -1, -1):
+                best_d2 = _consider(cand, v_d, best, best_d2)
+        # 3. pairwise points; every converged one is kept as a seed of the triples.
+        idx = np.empty(n_trig, np.int64)
+        t = 0
+        for q in range(n):
+            if trig[q]:
+                idx[t] = q
+                t += 1
+        pts = np.zeros((n, n, _N_SEEDS, 3))
+        ok = np.zeros((n, n, _N_SEEDS), np.bool_)
+        seeds = np.empty((_N_SEEDS, 3))
+        clipped = np.empty(3)
+        for a in range(n_trig):
+            j = idx[a]
+            for b in range(a + 1, n_trig):
+                k = idx[b]
+                scale = 1.0
+                for q in (j, k):
+                    du = v_d - apex[q]
+                    scale = max(scale, np.sqrt(du @ du))
+                seeds[0] = v_d
+                _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], 1.0, special_tol, seeds[1])
+                _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], -1.0, special_tol, seeds[2])
+                _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], 1.0, special_tol, seeds[3])
+                _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], -1.0, special_tol, seeds[4])
+                for s in range(_N_SEEDS):
+                    if not _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, cand):
+                        continue
+                    pts[j, k, s] = cand
+                    ok[j, k, s] = True
+                    if not _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, -1):
+                        continue
+                    if _speed_ok(cand, v_min, v_max):
+                        best_d2 = _consider(cand, v_d, best, best_d2)
+                        continue
+                    limit = v_max if np.sqrt(cand @ cand) > v_max else v_min
+                    if limit <= 0.0:
+                        continue
+                    for w in range(2):
+                        start = cand.copy()
+                        if w == 1:
+                            start *= limit / np.sqrt(cand @ cand)
+                        if (_vertex(apex, e, c, j, k, -1, limit, start, scale, clipped)
+                                and _speed_ok(clipped, v_min, v_max)
+                                and _outside_others(clipped, p_o, p_i, v_i, reserve, trig, n, j, k, -1)):
+                            best_d2 = _consider(clipped, v_d, best, best_d2)
+        # 4. triple vertices, seeded by the pairwise points of their three pairs.
+        for a in range(n_trig):
+            j = idx[a]
+            for b in range(a + 1, n_trig):
+                k = idx[b]
+                for d in range(b + 1, n_trig):
+                    m3 = idx[d]
+                    scale = 1.0
+                    for q in (j, k, m3):
+                        du = v_d - apex[q]
+                        scale = max(scale, np.sqrt(du @ du))
+                    for pj, pk in ((j, k), (j, m3), (k, m3)):
+                        for s in range(_N_SEEDS):
+                            if not ok[pj, pk, s]:
+                                continue
+                            if not _vertex(apex, e, c, j, k, m3, 0.0, pts[pj, pk, s], scale, cand):
+                                continue
+                            if (_speed_ok(cand, v_min, v_max)
+                                    and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, m3)):
+                                best_d2 = _consider(cand, v_d, best, best_d2)
+        if best_d2 < INF:
+            out_v[:] = best
+            return MODE_TANGENT
+        esc = urgent
+    rx, ry, rz = p_i[esc, 0] - p_o[0], p_i[esc, 1] - p_o[1], p_i[esc, 2] - p_o[2]
+    dist = np.sqrt(rx * rx + ry * ry + rz * rz)
+    if dist > 0.0:
+        out_v[0], out_v[1], out_v[2] = -speed * rx / dist, -speed * ry / dist, -speed * rz / dist
+    else:
+        out_v[0], out_v[1], out_v[2] = _right_of(v_d[0], v_d[1], v_d[2], 0.0, 1.0)
+        out_v *= speed
+    return MODE_EMERGENCY
+
+
+@njit(cache=True)
+def _batch_loop(p_o, v_d, p_i, v_i, reserve, count, horizon, v_min, v_max, special_tol,
+                mode, vel, dev, active):
+    rs = 1 if reserve.shape[0] > 1 else 0
+    hs = 1 if horizon.shape[0] > 1 else 0
+    ls = 1 if v_min.shape[0] > 1 else 0
+    for r in range(p_o.shape[0]):
+        mode[r] = many_row(p_o[r], v_d[r], p_i[r], v_i[r], reserve[r * rs], count[r], horizon[r * hs],
+                           v_min[r * ls], v_max[r * ls], special_tol, vel[r], active[r])
+        ex, ey, ez = vel[r, 0] - v_d[r, 0], vel[r, 1] - v_d[r, 1], vel[r, 2] - v_d[r, 2]
+        dev[r] = np.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+def _per_row(x, n, name):
+    arr = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    if arr.shape[0] not in (1, n):
+        raise ValueError(f"{name}: expected a scalar or shape ({n},), got {np.shape(x)}")
+    return arr
+
+
+def resolve_many_batch(p_own, v_desired, p_intruders, v_intruders, reserve_m, lookahead_s=np.inf,
+                       v_min_mps=0.0, v_max_mps=np.inf, *, count=None,
+                       special_tol_rad=DEFAULT_SPECIAL_TOL_RAD):
+    """:func:`resolve_many` over N encounters with a padded intruder count.
+
+    ``p_own``, ``v_desired``: (N, 3); ``p_intruders``, ``v_intruders``:
+    (N, K, 3); ``reserve_m``: scalar, (N,) or (N, K); ``count`` (N,) ints,
+    the number of real intruders of each row (the first ``count[r]``; the
+    rest is padding and ignored), default K. ``lookahead_s``, ``v_min_mps``,
+    ``v_max_mps``: scalars or (N,). Returns ``(mode (N,) int8, velocity
+    (N, 3), deviation_mps (N,), active (N, K) bool)``.
+    """
+    p_o, v_d = vectors(p_own, "p_own"), vectors(v_desired, "v_desired")
+    n = p_o.shape[0]
+    if v_d.shape[0] != n:
+        raise ValueError(f"v_desired: expected {n} rows, got {v_d.shape[0]}")
+    p_i = np.ascontiguousarray(p_intruders, dtype=np.float64)
+    v_i = np.ascontiguousarray(v_intruders, dtype=np.float64)
+    for arr, name in ((p_i, "p_intruders"), (v_i, "v_intruders")):
+        if arr.ndim != 3 or arr.shape[0] != n or arr.shape[2] != 3:
+            raise ValueError(f"{name}: expected shape ({n}, K, 3), got {arr.shape}")
+    k = p_i.shape[1]
+    if v_i.shape != p_i.shape:
+        raise ValueError(f"v_intruders: expected shape {p_i.shape}, got {v_i.shape}")
+    if count is None:
+        cnt = np.full(n, k, np.int64)
+    else:
+        cnt = np.ascontiguousarray(count, dtype=np.int64).reshape(-1)
+        if cnt.shape[0] != n or (cnt < 0).any() or (cnt > k).any():
+            raise ValueError(f"count: expected {n} integers in [0, {k}]")
+    res = np.asarray(reserve_m, dtype=np.float64)
+    if res.ndim == 0:
+        res = np.full((1, k), float(res))
+    elif res.ndim == 1 and res.shape[0] == n and k != n:
+        res = np.repeat(res[:, None], k, axis=1)
+    elif res.ndim == 1 and res.shape[0] == k:
+        res = res.reshape(1, k)
+    elif res.ndim == 1 and res.shape[0] == n:
+        res = np.repeat(res[:, None], k, axis=1)
+    if res.ndim != 2 or res.shape[1] != k or res.shape[0] not in (1, n):
+        raise ValueError(f"reserve_m: expected a scalar, ({n},), ({k},) or ({n}, {k}), got {np.shape(reserve_m)}")
+    res = np.ascontiguousarray(res)
+    if not (res > 0).all():
+        raise ValueError("reserve_m: expected > 0")
+    look = _per_row(lookahead_s, n, "lookahead_s")
+    vmin = _per_row(v_min_mps, n, "v_min_mps")
+    vmax = _per_row(v_max_mps, n, "v_max_mps")
+    if vmin.shape != vmax.shape:
+        vmin, vmax = np.broadcast_to(vmin, (n,)).copy(), np.broadcast_to(vmax, (n,)).copy()
+    mode = np.empty(n, np.int8)
+    vel = np.empty((n, 3))
+    dev = np.empty(n)
+    active = np.zeros((n, k), np.bool_)
+    _batch_loop(p_o, v_d, p_i, v_i, res, cnt, look, vmin, vmax, float(special_tol_rad), mode, vel, dev, active)
+    return mode, vel, dev, active
+
+
+def resolve_many(p_own, v_desired, p_intruders, v_intruders, reserve_m, lookahead_s=np.inf,
+                 v_min_mps=0.0, v_max_mps=np.inf, special_tol_rad=DEFAULT_SPECIAL_TOL_RAD):
+    """Minimum-deviation velocity of one own UAV outside the union of K intruders' cones.
+
+    ``p_own``, ``v_desired``: (3,); ``p_intruders``, ``v_intruders``: (K, 3);
+    ``reserve_m``: scalar or (K,). Returns ``(mode, velocity (3,),
+    deviation_mps, active (K,) bool)``: mode MODE_NONE / MODE_TANGENT /
+    MODE_EMERGENCY; ``active`` marks the cones that constrained the answer
+    (triggered ones; in an emergency from inside a reserve, the intruders
+    inside their reserve). See the module docstring for the method.
+    """
+    p_o = np.asarray(p_own, dtype=np.float64).reshape(-1)
+    v_d = np.asarray(v_desired, dtype=np.float64).reshape(-1)
+    if p_o.shape != (3,) or v_d.shape != (3,):
+        raise ValueError("p_own, v_desired: expected shape (3,)")
+    p_i = np.asarray(p_intruders, dtype=np.float64).reshape(-1, 3)
+    v_i = np.asarray(v_intruders, dtype=np.float64).reshape(-1, 3)
+    if p_i.shape != v_i.shape:
+        raise ValueError(f"v_intruders: expected shape {p_i.shape}, got {v_i.shape}")
+    k = p_i.shape[0]
+    res = np.asarray(reserve_m, dtype=np.float64)
+    if res.ndim == 0:
+        res = np.full(k, float(res))
+    if res.shape != (k,):
+        raise ValueError(f"reserve_m: expected a scalar or shape ({k},), got {np.shape(reserve_m)}")
+    mode, vel, dev, active = resolve_many_batch(
+        p_o[None], v_d[None], p_i[None], v_i[None], res[None], float(lookahead_s),
+        float(v_min_mps), float(v_max_mps), special_tol_rad=special_tol_rad)
+    return int(mode[0]), vel[0], float(dev[0]), active[0]

@@ -4,16 +4,15 @@ The pipeline: a router, the four service processes of one equipped vehicle
 (perception, estimation, conflict, avoidance) on the paper's encounter, and
 this process as the sim, stepping in lockstep. Latency is the wall time from
 publishing a tick's truths to receiving that tick's command: five Zenoh
-hops (sim → perception → estimation → conflict → avoidance → sim), each a
-client → router → client leg.
+hops (sim → perception → estimation → conflict → avoidance → sim) between
+peers linked directly.
 
 The floor, measured in the same run on the same router: four bare relay
 processes that forward bytes unchanged, in a chain of the same five hops,
-driven one message at a time with the same truth payload, in blocks that
-alternate with the pipeline's (every process up throughout), so both see
-the same machine. Its latency is
-what the transport alone costs; its rate the most ticks per second any
-lockstep chain of five hops could reach.
+driven one message at a time with the same truth payload. The two run in
+alternating blocks with every process up throughout, so both see the same
+machine. The floor's latency is what the transport alone costs; its rate
+the most ticks per second any lockstep chain of five hops could reach.
 """
 
 from __future__ import annotations

@@ -530,14 +530,10 @@ def resolve_many_batch(p_own, v_desired, p_intruders, v_intruders, reserve_m, lo
     res = np.asarray(reserve_m, dtype=np.float64)
     if res.ndim == 0:
         res = np.full((1, k), float(res))
-    elif res.ndim == 1 and res.shape[0] == n and k != n:
-        res = np.repeat(res[:, None], k, axis=1)
-    elif res.ndim == 1 and res.shape[0] == k:
-        res = res.reshape(1, k)
     elif res.ndim == 1 and res.shape[0] == n:
         res = np.repeat(res[:, None], k, axis=1)
     if res.ndim != 2 or res.shape[1] != k or res.shape[0] not in (1, n):
-        raise ValueError(f"reserve_m: expected a scalar, ({n},), ({k},) or ({n}, {k}), got {np.shape(reserve_m)}")
+        raise ValueError(f"reserve_m: expected a scalar, ({n},) or ({n}, {k}), got {np.shape(reserve_m)}")
     res = np.ascontiguousarray(res)
     if not (res > 0).all():
         raise ValueError("reserve_m: expected > 0")

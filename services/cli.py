@@ -177,6 +177,19 @@ def cmd_up(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    """A running namespace, live in the Foxglove app (Foxglove WebSocket protocol)."""
+    import threading
+
+    from services.runtime.serve import install_stop_handlers
+    from services.runtime.zenoh_bus import ZenohBus
+    from services.view import view
+
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    return view(ZenohBus(_zenoh_config(args)), args.namespace, host=args.host, port=args.port, stop=stop)
+
+
 def cmd_inspect(args) -> int:
     """Channels, schemas, counts, time span and metadata of a recording; or rebuild a damaged one."""
     from services.inspect import RecordingError, format_table, inspect, recover
@@ -271,6 +284,15 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="write summary.json, trajectory.csv, figures and logs here")
     s.add_argument("--record", metavar="FILE.mcap", help="record every message of the run")
     s.set_defaults(func=cmd_up)
+
+    s = sub.add_parser("view", help="bridge a running namespace to the Foxglove app, live (WebSocket)")
+    s.add_argument("--zenoh", help="Zenoh JSON5 config file")
+    s.add_argument("--connect", help="Zenoh endpoint to connect to (default: tcp/127.0.0.1:7447)")
+    s.add_argument("--listen", help="Zenoh endpoint to listen on (peer mode)")
+    s.add_argument("--namespace", default="aca", help="key-expression namespace (default: aca)")
+    s.add_argument("--host", default="127.0.0.1", help="WebSocket host (default: 127.0.0.1)")
+    s.add_argument("--port", type=int, default=8765, help="WebSocket port (default: 8765)")
+    s.set_defaults(func=cmd_view)
 
     s = sub.add_parser("inspect", help="what a recording holds; --recover rebuilds one whose recorder was killed")
     s.add_argument("file", help="MCAP recording")

@@ -22,11 +22,13 @@ on one surface (smooth there: it is the nearest point of that surface, a
 local minimum of the distance to one cone, which for a circular cone seen
 from inside is unique and is the tangent solution of eq. 25), on exactly two
 surfaces (a critical point of the distance on their intersection curve,
-i.e. a KKT point of ``g_j = g_k = 0``), or on three or more (an isolated
-vertex: three surfaces in 3-D meet in finitely many points). Apexes are not
-candidates of their own: an apex is never a local minimum of the distance
-to a cone from a point inside it (the generator nearest ``u_d`` descends).
-So the minimum over
+i.e. a KKT point of ``g_j = g_k = 0``), on three or more (an isolated
+vertex: three surfaces in 3-D meet in finitely many points), or at an apex
+``v_i,k``, where the surface is not smooth. An apex is never the nearest
+point of its own cone (the generator nearest ``u_d`` descends from it) but
+it can be the optimum over a union: intruders sharing a velocity give cones
+of one apex, and when they surround the UAV the apex may be the nearest (or
+the only) velocity outside all of them. So the minimum over
 
 1. ``v_d`` itself, when no cone is triggered;
 2. each triggered cone's projection (:func:`resolution.resolve_row`, speed
@@ -40,6 +42,7 @@ So the minimum over
 4. each triple's vertices ``g_j = g_k = g_m = 0`` (Newton on the 3x3 system,
    seeded by the pairwise points of its three pairs), kept if outside every
    other triggered cone;
+5. each triggered cone's apex, kept if outside every other triggered cone;
 
 is the global optimum whenever Newton reaches the relevant KKT point/vertex
 (up to 1e-12 relative), which the seeds make the rule, not a theorem: an
@@ -89,6 +92,12 @@ _N_SEEDS = 5
 _STEP_TOL = 1e-12
 _RES_TOL = 1e-9
 _MAX_ITER = 80
+
+
+@njit(cache=True, inline="always")
+def _dot(a, b):
+    """``a . b`` of two 3-vectors (numba's ``@`` needs SciPy's BLAS)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 @njit(cache=True)
@@ -175,7 +184,7 @@ def _pair_point(v_d, apex, e, c, j, k, seed, scale, out):
         y1 = (m22 * g1 - m12 * g2) / det
         y2 = (m11 * g2 - m12 * g1) / det
         dv = -(y1 * a1 + y2 * a2)
-        n = np.sqrt(dv @ dv)
+        n = np.sqrt(_dot(dv, dv))
         if n > cap:
             dv *= cap / n
         v += dv
@@ -183,11 +192,11 @@ def _pair_point(v_d, apex, e, c, j, k, seed, scale, out):
     _cone_g(v, apex[j], e[j], c[j], a1)
     _cone_g(v, apex[k], e[k], c[k], a2)
     wv = v - v_d
-    m11, m12, m22 = a1 @ a1, a1 @ a2, a2 @ a2
+    m11, m12, m22 = _dot(a1, a1), _dot(a1, a2), _dot(a2, a2)
     det = m11 * m22 - m12 * m12
     if det <= 1e-14 * m11 * m22:
         return False
-    b1, b2 = a1 @ wv, a2 @ wv
+    b1, b2 = _dot(a1, wv), _dot(a2, wv)
     lam1 = (m22 * b1 - m12 * b2) / det
     lam2 = (m11 * b2 - m12 * b1) / det
     jac = np.empty((5, 5))
@@ -247,7 +256,7 @@ def _vertex(apex, e, c, j, k, m, speed, seed, scale, out):
     for _ in range(_MAX_ITER):
         for row in range(3):
             if row == 2 and m < 0:
-                rhs[2] = -0.5 * (v @ v - speed * speed) / speed
+                rhs[2] = -0.5 * (_dot(v, v) - speed * speed) / speed
                 for i in range(3):
                     jac[2, i] = v[i] / speed
                 continue
@@ -260,7 +269,7 @@ def _vertex(apex, e, c, j, k, m, speed, seed, scale, out):
                 jac[row, i] = grad[i]
         if not _solve(jac, rhs, 3):
             return False
-        n = np.sqrt(rhs @ rhs)
+        n = np.sqrt(_dot(rhs, rhs))
         f = 1.0 if n <= cap else cap / n
         v += f * rhs
         if n <= _STEP_TOL * scale:
@@ -270,7 +279,7 @@ def _vertex(apex, e, c, j, k, m, speed, seed, scale, out):
         return False
     for row in range(3):
         if row == 2 and m < 0:
-            if abs(np.sqrt(v @ v) - speed) > _RES_TOL * scale:
+            if abs(np.sqrt(_dot(v, v)) - speed) > _RES_TOL * scale:
                 return False
             continue
         q = j if row == 0 else (k if row == 1 else m)
@@ -295,7 +304,7 @@ def _outside_others(v, p_o, p_i, v_i, reserve, trig, n, s1, s2, s3):
 
 @njit(cache=True, inline="always")
 def _speed_ok(v, v_min, v_max):
-    s = np.sqrt(v @ v)
+    s = np.sqrt(_dot(v, v))
     return v_min * (1.0 - 1e-12) <= s <= v_max * (1.0 + 1e-12)
 
 
@@ -340,7 +349,7 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
         out_v[0], out_v[1], out_v[2] = x, y, z
         active[0] = m != MODE_NONE
         return m
-    speed = v_max if v_max < INF else np.sqrt(v_d @ v_d)
+    speed = v_max if v_max < INF else np.sqrt(_dot(v_d, v_d))
     # Inside a reserve: escape the nearest such intruder.
     inside, inside_d = -1, INF
     for q in range(n):
@@ -416,7 +425,7 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
                 scale = 1.0
                 for q in (j, k):
                     du = v_d - apex[q]
-                    scale = max(scale, np.sqrt(du @ du))
+                    scale = max(scale, np.sqrt(_dot(du, du)))
                 seeds[0] = v_d
                 _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], 1.0, special_tol, seeds[1])
                 _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], -1.0, special_tol, seeds[2])
@@ -432,13 +441,13 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
                     if _speed_ok(cand, v_min, v_max):
                         best_d2 = _consider(cand, v_d, best, best_d2)
                         continue
-                    limit = v_max if np.sqrt(cand @ cand) > v_max else v_min
+                    limit = v_max if np.sqrt(_dot(cand, cand)) > v_max else v_min
                     if limit <= 0.0:
                         continue
                     for w in range(2):
                         start = cand.copy()
                         if w == 1:
-                            start *= limit / np.sqrt(cand @ cand)
+                            start *= limit / np.sqrt(_dot(cand, cand))
                         if (_vertex(apex, e, c, j, k, -1, limit, start, scale, clipped)
                                 and _speed_ok(clipped, v_min, v_max)
                                 and _outside_others(clipped, p_o, p_i, v_i, reserve, trig, n, j, k, -1)):
@@ -453,7 +462,7 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
                     scale = 1.0
                     for q in (j, k, m3):
                         du = v_d - apex[q]
-                        scale = max(scale, np.sqrt(du @ du))
+                        scale = max(scale, np.sqrt(_dot(du, du)))
                     for pj, pk in ((j, k), (j, m3), (k, m3)):
                         for s in range(_N_SEEDS):
                             if not ok[pj, pk, s]:
@@ -463,6 +472,13 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
                             if (_speed_ok(cand, v_min, v_max)
                                     and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, m3)):
                                 best_d2 = _consider(cand, v_d, best, best_d2)
+        # 5. apexes: where a surface is not smooth, possibly a corner of the feasible set.
+        for q in range(n):
+            if not trig[q]:
+                continue
+            cand[:] = apex[q]
+            if _speed_ok(cand, v_min, v_max) and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, q, -1, -1):
+                best_d2 = _consider(cand, v_d, best, best_d2)
         if best_d2 < INF:
             out_v[:] = best
             return MODE_TANGENT

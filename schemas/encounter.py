@@ -1,7 +1,7 @@
 """Encounter input of the batch tool ``aca encounters``: JSON Lines.
 
-One JSON object per line, one pairwise encounter each: own and intruder
-kinematic state, the separation requirement and optional reserve and speed
+One JSON object per line, one encounter each: own and intruder (or
+``intruders``) kinematic state, the separation requirement and optional reserve and speed
 limits. :func:`decode_encounter` validates a line and raises
 :class:`EncounterError` (a ``ValueError``) whose message names the field
 (``$.own.position``, ``$.separation_m``, ...), so the batch tool can emit an
@@ -48,6 +48,10 @@ class KinematicState(Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
 class Encounter(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One own/intruder encounter to assess and resolve.
 
+    Exactly one of ``intruder`` (one aircraft) and ``intruders`` (a
+    non-empty list, resolved together by ``services.kernels.multi``) is
+    given; ``reserve_m`` is then shared by every intruder.
+
     ``reserve_m`` overrides the reserve radius (default: the reserve design
     ``S + a t_r^2 / 2`` with the :class:`ReserveDesign` defaults).
     ``speed_limits_mps`` is ``[V_min, V_max]`` with 0 <= V_min <= V_max; when
@@ -58,7 +62,10 @@ class Encounter(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
 
     id: str
     own: KinematicState
-    intruder: KinematicState
+    intruder: KinematicState | UnsetType = UNSET
+    intruders: Annotated[
+        list[KinematicState], Meta(min_length=1, description="Several intruders, resolved together.")
+    ] | UnsetType = UNSET
     separation_m: Annotated[float, Meta(gt=0, description="Separation minimum S, m.")]
     lookahead_s: Annotated[float, Meta(gt=0, description="Conflict look-ahead, s.")]
     volume: Volume = Sphere()
@@ -71,6 +78,9 @@ class Encounter(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     ] | UnsetType = UNSET
 
     def __post_init__(self) -> None:
+        if (self.intruder is UNSET) == (self.intruders is UNSET):
+            which = "both are given" if self.intruder is not UNSET else "neither is given"
+            raise ValueError(f"`$.intruder`/`$.intruders`: exactly one of the two is required, {which}")
         limits = self.speed_limits_mps
         if limits is not UNSET and limits[0] > limits[1]:
             raise ValueError(

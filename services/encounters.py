@@ -12,6 +12,17 @@ each produces exactly one output line, in input order, with the same ``id``:
   with the best-effort id ("" if none) and a message naming the field; the
   tool goes on and :func:`run` returns 1 at the end (0 if every line was valid).
 
+Several intruders (``"intruders": [...]`` in place of ``"intruder"``): the
+resolution clears every intruder's reserve cone at once
+(:func:`services.kernels.multi.resolve_many_batch`, the shared ``reserve_m``
+for each) and the line gets :class:`EncounterMultiResult`: the fields of
+:class:`EncounterResult`, whose detection fields (``conflict``, ``t_cpa_s``,
+``d_cpa_m``, ``t_in_s``, ``t_out_s``) describe the *most urgent* intruder
+(of those in conflict, the earliest ``t_in_s``; with none in conflict, the
+smallest ``d_cpa_m``; ties to the first listed), plus ``intruders``, the
+same five fields for each intruder in input order. Single-intruder lines
+are unchanged.
+
 Empty and whitespace-only lines are skipped without output: JSON Lines
 writers commonly end the file with a newline, and a trailing blank line is
 not an encounter. "One output line per input line" counts non-blank lines.
@@ -41,11 +52,15 @@ from msgspec import UNSET, Struct
 
 from schemas.encounter import EncounterError, decode_encounter
 from schemas.scenario import Cylinder, ReserveDesign
+from services.kernels.geometry import detect
+from services.kernels.multi import resolve_many_batch
 from services.kernels.resolution import MODE_NAMES, detect_and_resolve, reserve_radius
 
 __all__ = [
     "DEFAULT_CHUNK_LINES",
     "EncounterErrorLine",
+    "EncounterMultiResult",
+    "IntruderDetection",
     "EncounterResolution",
     "EncounterResult",
     "process_lines",
@@ -73,6 +88,30 @@ class EncounterResult(Struct, kw_only=True, gc=False):
     t_in_s: float | None
     t_out_s: float | None
     resolution: EncounterResolution
+
+
+class IntruderDetection(Struct, kw_only=True, gc=False):
+    """The conflict prediction against one intruder of a multi-intruder line."""
+
+    conflict: bool
+    t_cpa_s: float
+    d_cpa_m: float
+    t_in_s: float | None
+    t_out_s: float | None
+
+
+class EncounterMultiResult(Struct, kw_only=True, gc=False):
+    """Output line of a valid multi-intruder encounter: the most urgent intruder's detection,
+    the joint resolution, and every intruder's detection."""
+
+    id: str
+    conflict: bool
+    t_cpa_s: float
+    d_cpa_m: float
+    t_in_s: float | None
+    t_out_s: float | None
+    resolution: EncounterResolution
+    intruders: list[IntruderDetection]
 
 
 class EncounterErrorLine(Struct, kw_only=True, gc=False):
@@ -109,7 +148,7 @@ class _Chunk:
     """
 
     __slots__ = ("ids", "where", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
-                 "reserve", "limits")
+                 "reserve", "limits", "multi")
 
     def __init__(self) -> None:
         self.ids: list[str] = []
@@ -123,8 +162,12 @@ class _Chunk:
         self.half: list[float] = []
         self.reserve: list[float] = []
         self.limits: list[float] = []
+        self.multi = _MultiChunk()
 
     def add(self, enc, pos: int) -> None:
+        if enc.intruders is not UNSET:
+            self.multi.add(enc, pos)
+            return
         self.ids.append(enc.id)
         self.where.append(pos)
         self.p_o += enc.own.position
@@ -148,14 +191,103 @@ class _Chunk:
                 np.array(self.reserve), limits[:, 0].copy(), limits[:, 1].copy())
 
 
-def _resolve(ids: list[str], arrays: tuple[np.ndarray, ...]) -> list[EncounterResult]:
-    """One vectorised detect-and-resolve over the stacked encounters of a chunk."""
-    p_o, v_o, p_i, v_i, sep, look, half, reserve, v_min, v_max = arrays
+class _MultiChunk:
+    """The valid multi-intruder encounters of one chunk, flat like :class:`_Chunk`."""
+
+    __slots__ = ("ids", "where", "count", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
+                 "reserve", "limits")
+
+    def __init__(self) -> None:
+        self.ids: list[str] = []
+        self.where: list[int] = []
+        self.count: list[int] = []
+        self.p_o: list[float] = []
+        self.v_o: list[float] = []
+        self.p_i: list[float] = []
+        self.v_i: list[float] = []
+        self.sep: list[float] = []
+        self.look: list[float] = []
+        self.half: list[float] = []
+        self.reserve: list[float] = []
+        self.limits: list[float] = []
+
+    def add(self, enc, pos: int) -> None:
+        self.ids.append(enc.id)
+        self.where.append(pos)
+        self.count.append(len(enc.intruders))
+        self.p_o += enc.own.position
+        self.v_o += enc.own.velocity
+        for intr in enc.intruders:
+            self.p_i += intr.position
+            self.v_i += intr.velocity
+        self.sep.append(enc.separation_m)
+        self.look.append(enc.lookahead_s)
+        vol = enc.volume
+        self.half.append(vol.half_height_m if type(vol) is Cylinder else _INF)
+        self.reserve.append(_NAN if enc.reserve_m is UNSET else enc.reserve_m)
+        lim = enc.speed_limits_mps
+        self.limits += _NO_LIMITS if lim is UNSET else lim
+
+    def resolve(self) -> list[EncounterMultiResult]:
+        """Per-intruder detection (one vectorised call) and the joint resolution (one batched call)."""
+        count = np.array(self.count, dtype=np.int64)
+        n, k = len(count), int(count.max())
+        p_o, v_o = np.array(self.p_o).reshape(-1, 3), np.array(self.v_o).reshape(-1, 3)
+        p_flat, v_flat = np.array(self.p_i).reshape(-1, 3), np.array(self.v_i).reshape(-1, 3)
+        sep, look, half = np.array(self.sep), np.array(self.look), np.array(self.half)
+        reserve = _reserve(np.array(self.reserve), sep)
+        limits = np.array(self.limits).reshape(-1, 2)
+        row = np.repeat(np.arange(n), count)
+        det = detect(p_o[row], v_o[row], p_flat, v_flat, sep[row], look[row], half[row]).block
+        # Padded (n, k, 3) intruders for the batched resolution; padding is never read.
+        slot = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
+        p_i = np.zeros((n, k, 3))
+        v_i = np.zeros((n, k, 3))
+        p_i[row, slot] = p_flat
+        v_i[row, slot] = v_flat
+        modes, vel, dev, _ = resolve_many_batch(p_o, v_o, p_i, v_i, reserve, look, limits[:, 0].copy(),
+                                                limits[:, 1].copy(), count=count)
+        per = [IntruderDetection(conflict=c, t_cpa_s=tc, d_cpa_m=dc, t_in_s=ti if c else None,
+                                 t_out_s=to if c else None)
+               for c, tc, dc, ti, to in zip((det[:, 0] != 0.0).tolist(), det[:, 1].tolist(), det[:, 2].tolist(),
+                                            det[:, 3].tolist(), det[:, 4].tolist())]
+        out = []
+        start = 0
+        names = _MODES
+        for r, (ident, m, v, d) in enumerate(zip(self.ids, modes.tolist(), vel.tolist(), dev.tolist())):
+            mine = per[start:start + count[r]]
+            start += count[r]
+            top = _most_urgent(mine)
+            out.append(EncounterMultiResult(
+                id=ident, conflict=top.conflict, t_cpa_s=top.t_cpa_s, d_cpa_m=top.d_cpa_m,
+                t_in_s=top.t_in_s, t_out_s=top.t_out_s,
+                resolution=EncounterResolution(mode=names[m], velocity=v, deviation_mps=d),
+                intruders=mine))
+        return out
+
+
+def _most_urgent(dets: list[IntruderDetection]) -> IntruderDetection:
+    """In conflict: the earliest ``t_in_s``; else the smallest ``d_cpa_m``; ties to the first."""
+    conflicts = [d for d in dets if d.conflict]
+    if conflicts:
+        return min(conflicts, key=lambda d: d.t_in_s)
+    return min(dets, key=lambda d: d.d_cpa_m)
+
+
+def _reserve(reserve: np.ndarray, sep: np.ndarray) -> np.ndarray:
+    """The given reserves, NaN (absent) replaced by the reserve design of the separation."""
     unset = np.isnan(reserve)
     if unset.any():
         design = reserve_radius(sep, _RESERVE.intruder_accel_mps2, _RESERVE.response_s, 0.0,
                                 _RESERVE.k_sigma, _RESERVE.extra_m)
         reserve = np.where(unset, design, reserve)
+    return reserve
+
+
+def _resolve(ids: list[str], arrays: tuple[np.ndarray, ...]) -> list[EncounterResult]:
+    """One vectorised detect-and-resolve over the stacked encounters of a chunk."""
+    p_o, v_o, p_i, v_i, sep, look, half, reserve, v_min, v_max = arrays
+    reserve = _reserve(reserve, sep)
     det, res = detect_and_resolve(p_o, v_o, p_i, v_i, sep, look, reserve, half, v_min, v_max)
     block = det.block
     conflict = (block[:, 0] != 0.0).tolist()
@@ -180,8 +312,8 @@ def _resolve(ids: list[str], arrays: tuple[np.ndarray, ...]) -> list[EncounterRe
 def process_lines(lines: Iterable[bytes]) -> tuple[list, int]:
     """Output records of one chunk of input lines, blank ones skipped, and its error count.
 
-    Records are :class:`EncounterResult` or :class:`EncounterErrorLine`, one
-    per non-blank line, in order.
+    Records are :class:`EncounterResult`, :class:`EncounterMultiResult` or
+    :class:`EncounterErrorLine`, one per non-blank line, in order.
     """
     items: list = []
     chunk = _Chunk()
@@ -197,9 +329,13 @@ def process_lines(lines: Iterable[bytes]) -> tuple[list, int]:
         else:
             add(item, len(items))
             items.append(None)
-    errors = len(items) - len(chunk.ids)
+    multi = chunk.multi
+    errors = len(items) - len(chunk.ids) - len(multi.ids)
     if chunk.ids:
         for pos, result in zip(chunk.where, _resolve(chunk.ids, chunk.arrays())):
+            items[pos] = result
+    if multi.ids:
+        for pos, result in zip(multi.where, multi.resolve()):
             items[pos] = result
     return items, errors
 

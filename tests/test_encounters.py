@@ -288,3 +288,159 @@ def test_memory_does_not_grow_with_the_input():
     small, large = peak_bytes(10_000), peak_bytes(100_000)
     # Proportional growth would be 10x; the chunk bounds it.
     assert large < 1.5 * small + 256 * 1024, (small, large)
+
+
+# --- Several intruders ------------------------------------------------------------------------
+
+SINGLE_LINES = [
+    enc("given", reserve_m=200.0),
+    enc("cyl", p_i=(4000.0, 0.0, 300.0), v_o=(40.0, 0.0, 6.0), volume={"kind": "cylinder", "half_height_m": 5.0}),
+    enc("slow", p_i=(3000.0, 40.0, 10.0), reserve_m=500.0, speed_limits_mps=[0.0, 30.0]),
+    enc("far", v_o=[31.25, -7.5, 1.125], p_i=(-4000.0, 3000.0, 0.0), v_i=(-10.0, 10.0, 0.0)),
+]
+# The output of these lines before multi-intruder support, byte for byte.
+SINGLE_OUTPUT = [
+    b'{"id":"given","conflict":true,"t_cpa_s":50.0,"d_cpa_m":0.0,"t_in_s":48.125,"t_out_s":51.875,'
+    b'"resolution":{"mode":"tangent","velocity":[39.8,-3.994996871087636,0.0],"deviation_mps":4.0}}',
+    b'{"id":"cyl","conflict":true,"t_cpa_s":50.0,"d_cpa_m":0.0,"t_in_s":49.166666666666664,'
+    b'"t_out_s":50.833333333333336,"resolution":{"mode":"tangent","velocity":[39.84773151025479,'
+    b'-3.4966675403171754,5.988579863269109],"deviation_mps":3.500000000000001}}',
+    b'{"id":"slow","conflict":true,"t_cpa_s":37.5,"d_cpa_m":41.23105625617661,"t_in_s":35.69722436226801,'
+    b'"t_out_s":39.30277563773199,"resolution":{"mode":"tangent","velocity":[28.084853004191316,'
+    b'-10.23217677872241,-2.5580441946806025],"deviation_mps":15.912628936310115}}',
+    b'{"id":"far","conflict":false,"t_cpa_s":0.0,"d_cpa_m":5000.0,"t_in_s":null,"t_out_s":null,'
+    b'"resolution":{"mode":"none","velocity":[31.25,-7.5,1.125],"deviation_mps":0.0}}',
+]
+
+
+def multi(id="m", p_o=(0.0, 0.0, 0.0), v_o=(40.0, 0.0, 0.0), intruders=(), sep=150.0, look=60.0, **extra):
+    d = {"id": id, "own": {"position": list(p_o), "velocity": list(v_o)},
+         "intruders": [{"position": list(p), "velocity": list(v)} for p, v in intruders],
+         "separation_m": sep, "lookahead_s": look}
+    d.update(extra)
+    return json.dumps(d)
+
+
+HEAD_ON = ((4000.0, 0.0, 0.0), (-40.0, 0.0, 0.0))
+FROM_RIGHT = ((2000.0, -2000.0, 0.0), (0.0, 40.0, 0.0))
+
+
+def test_single_intruder_lines_keep_their_exact_output():
+    _, _, raw = tool(*SINGLE_LINES)
+    assert raw == SINGLE_OUTPUT
+    # Mixed with multi-intruder lines in one chunk, and chunked differently: still the same bytes.
+    mixed = [SINGLE_LINES[0], multi("m1", intruders=[HEAD_ON, FROM_RIGHT]), SINGLE_LINES[1],
+             multi("m2", intruders=[FROM_RIGHT]), SINGLE_LINES[2], SINGLE_LINES[3]]
+    for chunk_lines in (1, 2, 1000):
+        rc, out, raw = tool(*mixed, chunk_lines=chunk_lines)
+        assert rc == 0
+        assert [raw[0], raw[2], raw[4], raw[5]] == SINGLE_OUTPUT
+        assert "intruders" in out[1] and "intruders" in out[3]
+
+
+def test_multi_intruder_line_clears_every_cone_and_reports_each_intruder():
+    from services.kernels.multi import resolve_many
+    from services.kernels.geometry import detect, in_collision_cone
+
+    rc, out, raw = tool(multi("two", intruders=[HEAD_ON, FROM_RIGHT], reserve_m=200.0, look=120.0))
+    assert rc == 0
+    rec = out[0]
+    assert list(json.loads(raw[0])) == ["id", "conflict", "t_cpa_s", "d_cpa_m", "t_in_s", "t_out_s",
+                                        "resolution", "intruders"]
+    p_i = np.array([HEAD_ON[0], FROM_RIGHT[0]])
+    v_i = np.array([HEAD_ON[1], FROM_RIGHT[1]])
+    dets = [detect([0.0, 0, 0], [40.0, 0, 0], p_i[k], v_i[k], 150.0, 120.0) for k in range(2)]
+    for d, per in zip(dets, rec["intruders"]):
+        assert list(per) == ["conflict", "t_cpa_s", "d_cpa_m", "t_in_s", "t_out_s"]
+        assert per["conflict"] == bool(d.conflict[0])
+        assert per["t_cpa_s"] == d.t_cpa_s[0] and per["d_cpa_m"] == d.d_cpa_m[0]
+        assert per["t_in_s"] == d.t_in_s[0] and per["t_out_s"] == d.t_out_s[0]
+    # Both in conflict; the crossing one (t_in = (2828 - 150)/56.6 ~ 47.4 s) is entered before the
+    # head-on one (48.125 s): it is the most urgent and gives the top-level fields.
+    assert rec["intruders"][1]["t_in_s"] < rec["intruders"][0]["t_in_s"]
+    assert {k: rec[k] for k in rec["intruders"][1]} == rec["intruders"][1]
+    mode, v, dev, _ = resolve_many([0.0, 0, 0], [40.0, 0, 0], p_i, v_i, 200.0, 120.0)
+    assert rec["resolution"] == {"mode": "tangent", "velocity": v.tolist(), "deviation_mps": dev}
+    for k in range(2):
+        assert not in_collision_cone([0.0, 0, 0], v, p_i[k], v_i[k], 200.0 * (1 - 1e-9))[0]
+
+
+def test_most_urgent_without_conflict_is_the_closest_approach():
+    far = ((-4000.0, 3000.0, 0.0), (-10.0, 10.0, 0.0))  # diverging, d_cpa = 5000
+    near = ((4000.0, 900.0, 0.0), (-40.0, 0.0, 0.0))  # passes 900 m abeam
+    rec = tool(multi("none", intruders=[far, near]))[1][0]
+    assert rec["conflict"] is False and rec["t_in_s"] is None
+    assert rec["d_cpa_m"] == pytest.approx(900.0, rel=1e-12)
+    assert rec["resolution"] == {"mode": "none", "velocity": [40.0, 0.0, 0.0], "deviation_mps": 0.0}
+
+
+def test_a_one_element_intruders_list_resolves_like_the_single_intruder_line():
+    one = tool(enc("a", reserve_m=200.0, speed_limits_mps=[10.0, 45.0]))[1][0]
+    lst = tool(multi("a", intruders=[HEAD_ON], reserve_m=200.0, speed_limits_mps=[10.0, 45.0]))[1][0]
+    assert lst.pop("intruders") == [{k: one[k] for k in ("conflict", "t_cpa_s", "d_cpa_m", "t_in_s", "t_out_s")}]
+    assert lst == one
+
+
+def test_multi_intruder_defaults_and_emergency():
+    # Default reserve (175 m) for both; the second intruder is inside it: emergency at V_max, away from it.
+    rec = tool(multi("inside", intruders=[HEAD_ON, ((0.0, 100.0, 0.0), (0.0, 0.0, 0.0))],
+                     speed_limits_mps=[20.0, 55.0]))[1][0]
+    assert rec["resolution"]["mode"] == "emergency"
+    assert rec["resolution"]["velocity"] == pytest.approx([0.0, -55.0, 0.0], abs=1e-12)
+    assert rec["intruders"][1]["conflict"] is True and rec["intruders"][1]["t_in_s"] == 0.0
+
+
+MULTI_MALFORMED = [
+    (enc("both").replace('"separation_m"', '"intruders": [{"position": [1, 2, 3], "velocity": [0, 0, 0]}], '
+                                            '"separation_m"'), "$.intruder`/`$.intruders", "both"),
+    (multi("neither").replace('"intruders": [], ', ""), "$.intruder`/`$.intruders", "neither"),
+    (multi("empty"), "$.intruders", "empty"),
+    (multi("short", intruders=[((1.0, 2.0), (0.0, 0.0, 0.0))]), "$.intruders[0].position", "short"),
+    (multi("extra").replace('"intruders": []', '"intruders": [{"position": [1, 2, 3], "velocity": [0, 0, 0], '
+                                               '"colour": 1}]'), "colour", "extra"),
+]
+
+
+@pytest.mark.parametrize("line,needle,expected_id", MULTI_MALFORMED, ids=[m[2] for m in MULTI_MALFORMED])
+def test_malformed_intruders_give_an_error_line_naming_the_field(line, needle, expected_id):
+    rc, out, _ = tool(enc("before"), line, multi("after", intruders=[HEAD_ON]))
+    assert rc == 1
+    assert [r["id"] for r in out] == ["before", expected_id, "after"]
+    assert set(out[1]) == {"id", "error"} and needle in out[1]["error"]
+    assert "intruders" in out[2]
+
+
+def test_multi_lines_across_chunks_match_the_batched_kernel():
+    from services.kernels.multi import resolve_many
+
+    rng = random.Random(13)
+    lines = []
+    for k in range(60):
+        v_o = [rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-3, 3)]
+        intr = []
+        for _ in range(rng.randint(1, 4)):
+            v_i = [rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(-3, 3)]
+            t_c = rng.uniform(5, 100)
+            intr.append(([(a - b) * t_c + rng.gauss(0, 150) for a, b in zip(v_o, v_i)], v_i))
+        extra = {"reserve_m": rng.uniform(100, 400)} if k % 3 == 0 else {}
+        if k % 4 == 0:
+            extra["speed_limits_mps"] = [rng.uniform(0, 20), rng.uniform(30, 70)]
+        lines.append(multi(f"m{k}", v_o=v_o, intruders=intr, look=rng.uniform(20, 120), **extra)
+                     if k % 5 else enc(f"s{k}", v_o=v_o, p_i=intr[0][0], v_i=intr[0][1], **extra))
+    rc, out, raw = tool(*lines, chunk_lines=7)
+    assert rc == 0 and raw == tool(*lines, chunk_lines=1000)[2]
+    modes = set()
+    for line, rec in zip(lines, out):
+        e = decode_encounter(line)
+        if e.intruders is msgspec.UNSET:
+            assert "intruders" not in rec
+            continue
+        reserve = e.reserve_m if e.reserve_m is not msgspec.UNSET else float(reserve_radius(e.separation_m))
+        v_min, v_max = (0.0, np.inf) if e.speed_limits_mps is msgspec.UNSET else e.speed_limits_mps
+        mode, v, dev, _ = resolve_many(e.own.position, e.own.velocity, [i.position for i in e.intruders],
+                                       [i.velocity for i in e.intruders], reserve, e.lookahead_s, v_min, v_max)
+        assert rec["resolution"]["mode"] == ("none", "tangent", "emergency")[mode]
+        assert rec["resolution"]["velocity"] == v.tolist() and rec["resolution"]["deviation_mps"] == dev
+        assert len(rec["intruders"]) == len(e.intruders)
+        modes.add(mode)
+    assert len(modes) >= 2

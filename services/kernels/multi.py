@@ -20,7 +20,9 @@ closed; its boundary is made of pieces of cone surfaces. A minimiser ``v*``
 either is ``v_d`` (feasible already) or lies on the boundary, where it is
 on one surface (smooth there: it is the nearest point of that surface, a
 local minimum of the distance to one cone, which for a circular cone seen
-from inside is unique and is the tangent solution of eq. 25), on exactly two
+from inside is unique and is the tangent solution of eq. 25, except for
+``u_d`` on the axis, where it is a circle and the points of the circle on
+another cone are pairwise points), on exactly two
 surfaces (a critical point of the distance on their intersection curve,
 i.e. a KKT point of ``g_j = g_k = 0``), on three or more (an isolated
 vertex: three surfaces in 3-D meet in finitely many points), or at an apex
@@ -35,19 +37,30 @@ the only) velocity outside all of them. So the minimum over
    limits included), kept if outside every other triggered cone;
 3. each pair's KKT points of ``min |v - v_d|^2 s.t. g_j = g_k = 0``, found
    by Newton on the 5x5 KKT system (after a Gauss-Newton restoration onto
-   the curve) from five deterministic seeds: ``v_d`` itself and the two
-   tangent points of each cone in the plane of ``u_d`` and ``r`` (the
-   projection and its mirror image), converged to a step below
-   ``1e-12 * scale``, kept if outside every other triggered cone;
+   the curve) from deterministic seeds: ``v_d`` itself, the two tangent
+   points of each cone in the plane of ``u_d`` and ``r`` (the projection
+   and its mirror image), and up to eight grid minima of the distance along
+   the intersection curve itself (swept exactly, a quadratic per generator
+   of cone j at 96 azimuths; without them a symmetric pair whose optimum
+   is out of the common plane, e.g. a climb, is missed because Newton from
+   in-plane seeds stays in the plane), each converged to a step below
+   ``1e-12 * scale`` (``scale = max(1, |v_d - v_i|)``), kept if outside
+   every other triggered cone;
 4. each triple's vertices ``g_j = g_k = g_m = 0`` (Newton on the 3x3 system,
    seeded by the pairwise points of its three pairs), kept if outside every
    other triggered cone;
 5. each triggered cone's apex, kept if outside every other triggered cone;
 
 is the global optimum whenever Newton reaches the relevant KKT point/vertex
-(up to 1e-12 relative), which the seeds make the rule, not a theorem: an
-intersection curve has at most two branches on the upper nappes and each
-seed set brackets both sides. Quadruple points need four surfaces through
+(up to 1e-12 relative). The curve sweep makes that the rule, not a theorem:
+two local minima of the distance closer together on the curve than the
+grid step (3.75 deg of azimuth) can share one seed, and a triple vertex is
+found only if Newton from some pairwise point of its pairs reaches it.
+Cones sharing an apex (intruders with one velocity) meet along generators,
+seeded where the sweep's leading coefficient changes sign. When ``u_d`` is
+on a cone's axis its nearest points form a whole circle and the KKT system
+is degenerate there; the linear solves go on regardless and every root is
+accepted by its residuals only. Quadruple points need four surfaces through
 one point of 3-D space, a non-generic coincidence, so they are not
 enumerated (a quadruple point is also a triple point of any three of its
 cones, and is found as such). The winner is the smallest ``|v - v_d|``, ties
@@ -62,6 +75,10 @@ triple vertex outside the window is dropped. Every candidate's speed is then
 re-checked. With limits the answer is the best of this set, not the proven
 optimum over cones-and-speed-shell (resolve_row makes the same documented
 choice for one intruder).
+
+"Outside another cone" is judged with that cone's radius shrunk by a
+relative 1e-9, so a candidate computed on one surface survives a coincident
+or nearly coincident other surface (two intruders flying together).
 
 Emergency: an intruder already inside its reserve (``|r_k| < S'_k``) ->
 ``V_max (-e_r)`` away from the nearest such intruder (smallest ``|r_k|``,
@@ -88,10 +105,14 @@ from .resolution import (
 
 __all__ = ["resolve_many", "resolve_many_batch", "MODE_NONE", "MODE_TANGENT", "MODE_EMERGENCY"]
 
-_N_SEEDS = 5
+_N_SEEDS = 13
+_N_FIXED = 5
+_N_GRID = 96
+_N_GRID_SEEDS = _N_SEEDS - _N_FIXED
 _STEP_TOL = 1e-12
 _RES_TOL = 1e-9
 _MAX_ITER = 80
+_OUTSIDE_TOL = 1e-9
 
 
 @njit(cache=True, inline="always")
@@ -102,7 +123,13 @@ def _dot(a, b):
 
 @njit(cache=True)
 def _solve(a, b, n):
-    """Solve ``a x = b`` (n x n, n <= 5) in place by partial pivoting; False when singular."""
+    """Solve ``a x = b`` (n x n, n <= 5) in place by partial pivoting; False when exactly singular.
+
+    Ill-conditioned systems are solved anyway: a degenerate KKT point (the
+    distance stationary along a whole circle, the special case of a cone)
+    has a nearly singular Jacobian, and the callers validate every root by
+    its residuals, not by the conditioning.
+    """
     amax = 0.0
     for i in range(n):
         for j in range(n):
@@ -115,7 +142,7 @@ def _solve(a, b, n):
         for i in range(col + 1, n):
             if abs(a[i, col]) > best:
                 best, piv = abs(a[i, col]), i
-        if best <= 1e-14 * amax:
+        if best == 0.0 or not np.isfinite(best):
             return False
         if piv != col:
             for j in range(n):
@@ -179,7 +206,7 @@ def _pair_point(v_d, apex, e, c, j, k, seed, scale, out):
         m12 = a1[0] * a2[0] + a1[1] * a2[1] + a1[2] * a2[2]
         m22 = a2[0] * a2[0] + a2[1] * a2[1] + a2[2] * a2[2]
         det = m11 * m22 - m12 * m12
-        if det <= 1e-14 * m11 * m22:
+        if det <= 1e-24 * m11 * m22:
             return False
         y1 = (m22 * g1 - m12 * g2) / det
         y2 = (m11 * g2 - m12 * g1) / det
@@ -194,7 +221,7 @@ def _pair_point(v_d, apex, e, c, j, k, seed, scale, out):
     wv = v - v_d
     m11, m12, m22 = _dot(a1, a1), _dot(a1, a2), _dot(a2, a2)
     det = m11 * m22 - m12 * m12
-    if det <= 1e-14 * m11 * m22:
+    if det <= 1e-24 * m11 * m22:
         return False
     b1, b2 = _dot(a1, wv), _dot(a2, wv)
     lam1 = (m22 * b1 - m12 * b2) / det
@@ -220,6 +247,12 @@ def _pair_point(v_d, apex, e, c, j, k, seed, scale, out):
             rhs[i] = -(v[i] - v_d[i] - lam1 * a1[i] - lam2 * a2[i])
         rhs[3] = -g1
         rhs[4] = -g2
+        worst = 0.0
+        for i in range(5):
+            worst = max(worst, abs(rhs[i]))
+        if worst <= 1e-14 * scale:
+            converged = True
+            break
         if not _solve(jac, rhs, 5):
             return False
         n = np.sqrt(rhs[0] ** 2 + rhs[1] ** 2 + rhs[2] ** 2)
@@ -292,12 +325,17 @@ def _vertex(apex, e, c, j, k, m, speed, seed, scale, out):
 
 @njit(cache=True, inline="always")
 def _outside_others(v, p_o, p_i, v_i, reserve, trig, n, s1, s2, s3):
-    """True when ``v`` is outside every triggered cone other than s1, s2, s3."""
+    """True when ``v`` is outside every triggered cone other than s1, s2, s3.
+
+    Judged against the radius ``S' (1 - _OUTSIDE_TOL)``: a point computed on
+    one surface is on a coincident (or nearly coincident) other surface
+    only up to rounding, and must not be rejected for it.
+    """
     for q in range(n):
         if not trig[q] or q == s1 or q == s2 or q == s3:
             continue
         if in_cone_row(p_i[q, 0] - p_o[0], p_i[q, 1] - p_o[1], p_i[q, 2] - p_o[2],
-                       v[0] - v_i[q, 0], v[1] - v_i[q, 1], v[2] - v_i[q, 2], reserve[q]):
+                       v[0] - v_i[q, 0], v[1] - v_i[q, 1], v[2] - v_i[q, 2], reserve[q] * (1.0 - _OUTSIDE_TOL)):
             return False
     return True
 
@@ -324,6 +362,133 @@ def _tangent_seed(v_d, apex, ex, ey, ez, c, sin_a, side, special_tol, out):
     if s < 0.0:
         s = 0.0
     out[0], out[1], out[2] = apex[0] + s * tx, apex[1] + s * ty, apex[2] + s * tz
+
+
+@njit(cache=True, inline="always")
+def _generator_qa(phi, cj, sj, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2):
+    """``(e_k . t)^2 - c_k^2`` for cone j's generator ``t(phi)``: zero where it lies on cone k's axis cone."""
+    cp, sp = np.cos(phi), np.sin(phi)
+    et = (fx * (cj * ex + sj * (cp * px + sp * nx)) + fy * (cj * ey + sj * (cp * py + sp * ny))
+          + fz * (cj * ez + sj * (cp * pz + sp * nz)))
+    return et * et - ck2
+
+
+@njit(cache=True)
+def _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, first):
+    """Seeds at the local minima of ``|v - v_d|`` along the intersection curve of cones j and k.
+
+    The curve is swept by the generators of cone j, ``v = apex_j + s t(phi)``
+    at ``_N_GRID`` azimuths ``phi``; on each, cone k's quadric
+    ``(e_k.u)^2 = c_k^2 |u|^2`` is a quadratic in ``s`` (roots with ``s > 0``
+    on cone k's forward nappe). Grid minima of each root branch (a branch
+    end counts) become seeds, nearest first, at most ``_N_GRID_SEEDS``.
+    Returns the number of seeds written from ``seeds[first]`` on.
+    """
+    ux, uy, uz = v_d[0] - apex[j, 0], v_d[1] - apex[j, 1], v_d[2] - apex[j, 2]
+    ex, ey, ez = e[j, 0], e[j, 1], e[j, 2]
+    a = ux * ex + uy * ey + uz * ez
+    px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
+    w = np.sqrt(px * px + py * py + pz * pz)
+    if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
+        px, py, pz = _right_of(ex, ey, ez, v_d[0], v_d[1])
+    else:
+        px, py, pz = _unit_normal(px, py, pz, ex, ey, ez)
+    nx, ny, nz = ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px
+    wx, wy, wz = apex[j, 0] - apex[k, 0], apex[j, 1] - apex[k, 1], apex[j, 2] - apex[k, 2]
+    fx, fy, fz = e[k, 0], e[k, 1], e[k, 2]
+    ck2 = c[k] * c[k]
+    ew = fx * wx + fy * wy + fz * wz
+    ww = wx * wx + wy * wy + wz * wz
+    pts = np.empty((_N_GRID, 2, 3))
+    pts_extra = np.empty((_N_GRID, 3))
+    d2 = np.full((_N_GRID, 2), INF)
+    for i in range(_N_GRID):
+        phi = 2.0 * np.pi * i / _N_GRID
+        cp, sp = np.cos(phi), np.sin(phi)
+        tx = c[j] * ex + sin_a[j] * (cp * px + sp * nx)
+        ty = c[j] * ey + sin_a[j] * (cp * py + sp * ny)
+        tz = c[j] * ez + sin_a[j] * (cp * pz + sp * nz)
+        et = fx * tx + fy * ty + fz * tz
+        qa = et * et - ck2
+        qb = ew * et - ck2 * (wx * tx + wy * ty + wz * tz)
+        qc = ew * ew - ck2 * ww
+        r1, r2 = INF, INF
+        if abs(qa) <= 1e-14:
+            if qb != 0.0:
+                r1 = -qc / (2.0 * qb)
+        else:
+            disc = qb * qb - qa * qc
+            if disc >= 0.0:
+                sq = np.sqrt(disc)
+                q = -(qb + sq) if qb >= 0.0 else -(qb - sq)
+                r1 = q / qa
+                r2 = qc / q if q != 0.0 else INF
+                if r2 < r1:
+                    r1, r2 = r2, r1
+        b = 0
+        for sroot in (r1, r2):
+            if not (0.0 < sroot < INF):
+                continue
+            # Forward nappe of cone k: e_k . u_k >= 0.
+            if ew + sroot * et < 0.0:
+                continue
+            vx, vy, vz = apex[j, 0] + sroot * tx, apex[j, 1] + sroot * ty, apex[j, 2] + sroot * tz
+            pts[i, b, 0], pts[i, b, 1], pts[i, b, 2] = vx, vy, vz
+            d2[i, b] = (vx - v_d[0]) ** 2 + (vy - v_d[1]) ** 2 + (vz - v_d[2]) ** 2
+            b += 1
+    cand_i = np.empty(3 * _N_GRID, np.int64)
+    cand_d = np.empty(3 * _N_GRID)
+    m = 0
+    if ww <= 1e-18 * max(1.0, ux * ux + uy * uy + uz * uz):
+        # A common apex: the quadratic degenerates (qb = qc = 0) and the curve is the generators of
+        # cone j lying on cone k, where qa(phi) changes sign; seed at the point of each nearest v_d.
+        for i in range(_N_GRID):
+            phi0 = 2.0 * np.pi * i / _N_GRID
+            qa0 = _generator_qa(phi0, c[j], sin_a[j], ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
+            qa1 = _generator_qa(phi0 + 2.0 * np.pi / _N_GRID, c[j], sin_a[j], ex, ey, ez, px, py, pz,
+                                nx, ny, nz, fx, fy, fz, ck2)
+            if not (qa0 == 0.0 or qa0 * qa1 < 0.0):
+                continue
+            phi = phi0 + (2.0 * np.pi / _N_GRID) * qa0 / (qa0 - qa1) if qa0 != 0.0 else phi0
+            cp, sp = np.cos(phi), np.sin(phi)
+            tx = c[j] * ex + sin_a[j] * (cp * px + sp * nx)
+            ty = c[j] * ey + sin_a[j] * (cp * py + sp * ny)
+            tz = c[j] * ez + sin_a[j] * (cp * pz + sp * nz)
+            sr = ux * tx + uy * ty + uz * tz
+            if sr <= 0.0 or fx * tx + fy * ty + fz * tz < 0.0:
+                continue
+            pts_extra[i, 0], pts_extra[i, 1], pts_extra[i, 2] = (apex[j, 0] + sr * tx, apex[j, 1] + sr * ty,
+                                                                 apex[j, 2] + sr * tz)
+            cand_i[m] = 2 * _N_GRID + i
+            cand_d[m] = ((pts_extra[i, 0] - v_d[0]) ** 2 + (pts_extra[i, 1] - v_d[1]) ** 2
+                         + (pts_extra[i, 2] - v_d[2]) ** 2)
+            m += 1
+    for b in range(2):
+        for i in range(_N_GRID):
+            here = d2[i, b]
+            if here == INF:
+                continue
+            if here <= d2[(i - 1) % _N_GRID, b] and here <= d2[(i + 1) % _N_GRID, b]:
+                cand_i[m] = 2 * i + b
+                cand_d[m] = here
+                m += 1
+    written = 0
+    for _ in range(min(m, _N_GRID_SEEDS)):
+        best = 0
+        for q in range(1, m):
+            if cand_d[q] < cand_d[best]:
+                best = q
+        code = cand_i[best]
+        if code >= 2 * _N_GRID:
+            seeds[first + written] = pts_extra[code - 2 * _N_GRID]
+        else:
+            i, b = code // 2, code % 2
+            seeds[first + written, 0] = pts[i, b, 0]
+            seeds[first + written, 1] = pts[i, b, 1]
+            seeds[first + written, 2] = pts[i, b, 2]
+        written += 1
+        cand_d[best] = INF
+    return written
 
 
 @njit(cache=True)
@@ -431,7 +596,8 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
                 _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], -1.0, special_tol, seeds[2])
                 _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], 1.0, special_tol, seeds[3])
                 _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], -1.0, special_tol, seeds[4])
-                for s in range(_N_SEEDS):
+                n_seeds = _N_FIXED + _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, _N_FIXED)
+                for s in range(n_seeds):
                     if not _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, cand):
                         continue
                     pts[j, k, s] = cand

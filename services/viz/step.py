@@ -187,15 +187,16 @@ def arrow_orientation(vector) -> Quaternion:
     """The unit quaternion rotating +x onto ``vector`` (identity for a zero vector).
 
     Shortest-arc rotation: axis x̂ × v̂ = (0, −v̂_z, v̂_y), w = 1 + x̂·v̂, then
-    normalised; antiparallel to +x it is the half turn about +z.
+    normalised; exactly antiparallel to +x it is the half turn about +z.
     """
     x, y, z = (float(c) for c in vector)
     norm = math.sqrt(x * x + y * y + z * z)
     if norm == 0.0:
         return IDENTITY
     x, y, z = x / norm, y / norm, z / norm
-    w = 1.0 + x
-    if w < 1e-12:
+    # 1 + x cancels when v is nearly antiparallel to +x: (y² + z²) / (1 − x) is the same, exactly.
+    w = 1.0 + x if x >= 0.0 else (y * y + z * z) / (1.0 - x)
+    if w == 0.0:
         return Quaternion(x=0.0, y=0.0, z=1.0, w=0.0)
     qy, qz = -z, y
     n = math.sqrt(w * w + qy * qy + qz * qz)

@@ -147,33 +147,28 @@ class _Chunk:
     over and over, tripling the decode time.
     """
 
-    __slots__ = ("ids", "where", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
-                 "reserve", "limits", "multi")
+    __slots__ = ("ids", "where", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half", "reserve", "limits",
+                 "multi")
 
     def __init__(self) -> None:
-        self.ids: list[str] = []
-        self.where: list[int] = []
-        self.p_o: list[float] = []
-        self.v_o: list[float] = []
-        self.p_i: list[float] = []
-        self.v_i: list[float] = []
-        self.sep: list[float] = []
-        self.look: list[float] = []
-        self.half: list[float] = []
-        self.reserve: list[float] = []
-        self.limits: list[float] = []
+        for name in _Chunk.__slots__:
+            setattr(self, name, [])
         self.multi = _MultiChunk()
 
     def add(self, enc, pos: int) -> None:
         if enc.intruders is not UNSET:
             self.multi.add(enc, pos)
             return
+        self.add_common(enc, pos)
+        self.p_i += enc.intruder.position
+        self.v_i += enc.intruder.velocity
+
+    def add_common(self, enc, pos: int) -> None:
+        """Everything of a line but its intruder(s)."""
         self.ids.append(enc.id)
         self.where.append(pos)
         self.p_o += enc.own.position
         self.v_o += enc.own.velocity
-        self.p_i += enc.intruder.position
-        self.v_i += enc.intruder.velocity
         self.sep.append(enc.separation_m)
         self.look.append(enc.lookahead_s)
         vol = enc.volume
@@ -192,41 +187,21 @@ class _Chunk:
 
 
 class _MultiChunk:
-    """The valid multi-intruder encounters of one chunk, flat like :class:`_Chunk`."""
+    """The valid multi-intruder encounters of one chunk, flat like :class:`_Chunk`, plus intruder counts."""
 
-    __slots__ = ("ids", "where", "count", "p_o", "v_o", "p_i", "v_i", "sep", "look", "half",
-                 "reserve", "limits")
+    __slots__ = (*_Chunk.__slots__[:-1], "count")
+    add_common = _Chunk.add_common
 
     def __init__(self) -> None:
-        self.ids: list[str] = []
-        self.where: list[int] = []
-        self.count: list[int] = []
-        self.p_o: list[float] = []
-        self.v_o: list[float] = []
-        self.p_i: list[float] = []
-        self.v_i: list[float] = []
-        self.sep: list[float] = []
-        self.look: list[float] = []
-        self.half: list[float] = []
-        self.reserve: list[float] = []
-        self.limits: list[float] = []
+        for name in _MultiChunk.__slots__:
+            setattr(self, name, [])
 
     def add(self, enc, pos: int) -> None:
-        self.ids.append(enc.id)
-        self.where.append(pos)
+        self.add_common(enc, pos)
         self.count.append(len(enc.intruders))
-        self.p_o += enc.own.position
-        self.v_o += enc.own.velocity
         for intr in enc.intruders:
             self.p_i += intr.position
             self.v_i += intr.velocity
-        self.sep.append(enc.separation_m)
-        self.look.append(enc.lookahead_s)
-        vol = enc.volume
-        self.half.append(vol.half_height_m if type(vol) is Cylinder else _INF)
-        self.reserve.append(_NAN if enc.reserve_m is UNSET else enc.reserve_m)
-        lim = enc.speed_limits_mps
-        self.limits += _NO_LIMITS if lim is UNSET else lim
 
     def resolve(self) -> list[EncounterMultiResult]:
         """Per-intruder detection (one vectorised call) and the joint resolution (one batched call)."""

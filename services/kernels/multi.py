@@ -100,7 +100,7 @@ from numba import njit
 from ._arrays import vectors
 from .geometry import INF, in_cone_row, quadratic_interval
 from .resolution import (
-    DEFAULT_SPECIAL_TOL_RAD, MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, _right_of, _unit_normal, resolve_row,
+    DEFAULT_SPECIAL_TOL_RAD, MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, _right_of, manoeuvre_plane, resolve_row,
 )
 
 __all__ = ["resolve_many", "resolve_many_batch", "MODE_NONE", "MODE_TANGENT", "MODE_EMERGENCY"]
@@ -350,13 +350,7 @@ def _speed_ok(v, v_min, v_max):
 def _tangent_seed(v_d, apex, ex, ey, ez, c, sin_a, side, special_tol, out):
     """The tangent point of one cone in the plane of ``u_d`` and ``e`` on ``side`` (no speed limits)."""
     ux, uy, uz = v_d[0] - apex[0], v_d[1] - apex[1], v_d[2] - apex[2]
-    a = ux * ex + uy * ey + uz * ez
-    px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
-    w = np.sqrt(px * px + py * py + pz * pz)
-    if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
-        px, py, pz = _right_of(ex, ey, ez, v_d[0], v_d[1])
-    else:
-        px, py, pz = _unit_normal(px, py, pz, ex, ey, ez)
+    px, py, pz = manoeuvre_plane(ux, uy, uz, ex, ey, ez, v_d[0], v_d[1], special_tol, 0.0, 0.0, 0.0)
     tx, ty, tz = c * ex + side * sin_a * px, c * ey + side * sin_a * py, c * ez + side * sin_a * pz
     s = ux * tx + uy * ty + uz * tz
     if s < 0.0:
@@ -386,13 +380,7 @@ def _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, first):
     """
     ux, uy, uz = v_d[0] - apex[j, 0], v_d[1] - apex[j, 1], v_d[2] - apex[j, 2]
     ex, ey, ez = e[j, 0], e[j, 1], e[j, 2]
-    a = ux * ex + uy * ey + uz * ez
-    px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
-    w = np.sqrt(px * px + py * py + pz * pz)
-    if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
-        px, py, pz = _right_of(ex, ey, ez, v_d[0], v_d[1])
-    else:
-        px, py, pz = _unit_normal(px, py, pz, ex, ey, ez)
+    px, py, pz = manoeuvre_plane(ux, uy, uz, ex, ey, ez, v_d[0], v_d[1], special_tol, 0.0, 0.0, 0.0)
     nx, ny, nz = ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px
     wx, wy, wz = apex[j, 0] - apex[k, 0], apex[j, 1] - apex[k, 1], apex[j, 2] - apex[k, 2]
     fx, fy, fz = e[k, 0], e[k, 1], e[k, 2]

@@ -124,6 +124,26 @@ def _ray_speed_window(vix, viy, viz, tx, ty, tz, s_star, v_min, v_max):
 
 
 @njit(cache=True, inline="always")
+def manoeuvre_plane(ux, uy, uz, ex, ey, ez, vdx, vdy, special_tol, hx, hy, hz):
+    """Unit ``e_p`` spanning, with the line of sight ``e_r``, the plane of the manoeuvre.
+
+    The part of ``u_d`` normal to ``e_r``; in the special case (``u_d``
+    within ``special_tol`` of ``e_r``, or too close for its normal part to
+    carry a direction) the side hint's normal part, and without a hint the
+    right-hand rule of the module docstring.
+    """
+    a = ux * ex + uy * ey + uz * ez
+    px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
+    w = np.sqrt(px * px + py * py + pz * pz)
+    if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
+        px, py, pz = _unit_normal(hx, hy, hz, ex, ey, ez)
+        if px == 0.0 and py == 0.0 and pz == 0.0:
+            return _right_of(ex, ey, ez, vdx, vdy)
+        return px, py, pz
+    return _unit_normal(px, py, pz, ex, ey, ez)
+
+
+@njit(cache=True, inline="always")
 def resolve_row(pox, poy, poz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz,
                 reserve, horizon, v_min, v_max, special_tol, hx, hy, hz):
     """One pair: ``(mode, vx, vy, vz)`` of the minimum-deviation velocity."""
@@ -139,15 +159,7 @@ def resolve_row(pox, poy, poz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz,
         ex, ey, ez = rx / dist, ry / dist, rz / dist
         sin_a = reserve / dist
         cos_a = np.sqrt(max(1.0 - sin_a * sin_a, 0.0))
-        a = ux * ex + uy * ey + uz * ez
-        px, py, pz = ux - a * ex, uy - a * ey, uz - a * ez
-        w = np.sqrt(px * px + py * py + pz * pz)
-        if w <= np.tan(special_tol) * a or w <= 1e-12 * np.sqrt(ux * ux + uy * uy + uz * uz):
-            px, py, pz = _unit_normal(hx, hy, hz, ex, ey, ez)
-            if px == 0.0 and py == 0.0 and pz == 0.0:
-                px, py, pz = _right_of(ex, ey, ez, vdx, vdy)
-        else:
-            px, py, pz = _unit_normal(px, py, pz, ex, ey, ez)
+        px, py, pz = manoeuvre_plane(ux, uy, uz, ex, ey, ez, vdx, vdy, special_tol, hx, hy, hz)
         for side in (1.0, -1.0):
             tx = cos_a * ex + side * sin_a * px
             ty = cos_a * ey + side * sin_a * py

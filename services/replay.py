@@ -24,7 +24,7 @@ from pathlib import Path
 import msgspec
 
 from schemas import Scenario, key, split_key, stamp_of
-from services.graph import Core, Slot, instances, make_core
+from services.graph import Core, instances, make_core
 
 STAGES = ("truth", "detections", "tracks", "assessment")
 PACE_TIMEOUT_S = 30.0

@@ -26,7 +26,6 @@ import json
 from importlib import metadata as _metadata
 from typing import IO, Any, Iterable, Mapping, NamedTuple
 
-import msgspec
 from mcap.writer import CompressionType, Writer
 
 from schemas import DEFAULT_NAMESPACE, all_keys, foxglove_schema, split_key, stamp_of

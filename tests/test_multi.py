@@ -91,7 +91,7 @@ intruder = st.tuples(st.tuples(speed, speed, speed), st.floats(5, 120), st.tuple
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(coord, coord, coord), st.tuples(speed, speed, speed), st.lists(intruder, min_size=2, max_size=3),
        st.integers(0, 2**31))
-def test_outside_every_triggered_cone_and_no_worse_than_any_feasible_sample(p_o, v_d, intruders, seed):
+def test_outside_every_cone_and_no_worse_than_any_feasible_sample(p_o, v_d, intruders, seed):
     p_o, v_d = np.array(p_o), np.array(v_d)
     # Each intruder near the own relative path (r = u t + offset) so most cones are triggered.
     v_i = np.array([i[0] for i in intruders])
@@ -102,14 +102,15 @@ def test_outside_every_triggered_cone_and_no_worse_than_any_feasible_sample(p_o,
     assume((np.linalg.norm(v_d - v_i, axis=1) > 1e-9 * np.maximum(1.0, np.linalg.norm(v_i, axis=1))).all())
     mode, v, dev, active = resolve_many(p_o, v_d, p_i, v_i, reserve, np.inf, special_tol_rad=0.0)
     trig = triggered(p_o, v_d, p_i, v_i, reserve, np.inf)
-    np.testing.assert_array_equal(active, trig)
+    assert (active >= trig).all()  # the cones v_d enters, and any the answer would have entered
+    every = np.ones(len(reserve), bool)
     rng = np.random.default_rng(seed)
     samples = v_d + rng.normal(scale=max(dev, 1.0) * 2, size=(4000, 3))
-    ok = ~inside_any(samples, p_o, p_i, v_i, reserve, trig)
+    ok = ~inside_any(samples, p_o, p_i, v_i, reserve, every)
     if mode == MODE_EMERGENCY:
         assert not ok.any()  # nothing feasible was missed
         return
-    assert not inside_any(v, p_o, p_i, v_i, reserve, trig, 1 - 1e-7)[0]
+    assert not inside_any(v, p_o, p_i, v_i, reserve, every, 1 - 1e-7)[0]
     if ok.any():
         assert dev <= np.linalg.norm(samples[ok] - v_d, axis=1).min() + 1e-9 * max(1.0, dev)
 
@@ -275,3 +276,18 @@ def test_input_validation():
     with pytest.raises(ValueError, match="count"):
         resolve_many_batch(np.zeros((1, 3)), np.zeros((1, 3)), np.ones((1, 2, 3)), np.zeros((1, 2, 3)), 1.0,
                            count=[3])
+
+
+def test_a_turn_into_a_cone_the_desired_velocity_misses_is_not_taken():
+    # Head-on, and a second intruder 300 m to the right that v_d clears: the single turn right for the
+    # first enters the second's cone, so the second is added and the answer clears both.
+    p_o, v_d = np.zeros(3), np.array([40.0, 0.0, 0.0])
+    p_i = np.array([[4000.0, 0.0, 0.0], [4000.0, -300.0, 0.0]])
+    v_i = np.array([[-40.0, 0.0, 0.0], [-40.0, 0.0, 0.0]])
+    alone = resolve(p_o, v_d, p_i[0], v_i[0], 175.0, 60.0).velocity[0]
+    assert inside_any(alone, p_o, p_i, v_i, np.array([175.0, 175.0]), [False, True])[0]
+    assert not triggered(p_o, v_d, p_i, v_i, np.array([175.0, 175.0]), 60.0)[1]
+    mode, v, dev, active = resolve_many(p_o, v_d, p_i, v_i, 175.0, 60.0)
+    assert mode == MODE_TANGENT and active.all()
+    assert not inside_any(v, p_o, p_i, v_i, np.array([175.0, 175.0]), [True, True], 1 - 1e-9)[0]
+    assert dev >= np.linalg.norm(alone - v_d)

@@ -141,3 +141,18 @@ def test_sim_straight_and_answering():
     st, truths = sim.step(st, {}, cfg)
     assert truths[1].position == [3996.0, 0.0, 1000.0] and truths[1].header.stamp_ns == 100_000_000
     assert truths[0].position == pytest.approx([4.0, 0.0, 1000.0])
+
+
+def test_a_second_track_the_single_turn_would_meet_is_cleared_too():
+    from services.kernels.geometry import in_collision_cone
+
+    own = state([0, 0, 1000], [40, 0, 0])
+    # Head-on, and a second intruder 300 m to the right: the single turn right for the first meets the second.
+    trk = tracks(([4000, 0, 1000], [-40, 0, 0]), ([4000, -300, 1000], [-40, 0, 0]))
+    _, single = run_avoidance(avoidance.AvoidanceState(), own, tracks(([4000, 0, 1000], [-40, 0, 0])))
+    assert in_collision_cone(own.position, single.velocity, [4000, -300, 1000], [-40, 0, 0], 175.0)[0]
+    _, cmd = run_avoidance(avoidance.AvoidanceState(), own, trk)
+    assert cmd.mode == "avoid" and cmd.threat_track_id == "t0"
+    for t in trk.tracks:
+        assert not in_collision_cone(own.position, cmd.velocity, t.position, t.velocity, 175.0 * (1 - 1e-9))[0]
+    assert cmd.deviation_mps >= single.deviation_mps

@@ -20,8 +20,11 @@ once avoiding, each reserve is inflated by ``exit_margin`` (never beyond the
 current distance), and ``avoid`` is left for ``return`` only after the
 desired velocity has stayed clear of every inflated reserve for ``hold_s``.
 
-With several tracks the most urgent is resolved (emergency first, then the
-earliest reserve entry); the union of all cones is the multi-intruder issue.
+With several tracks the most urgent (emergency first, then the earliest
+reserve entry) is resolved and names the threat; if that velocity would
+enter another track's reserve within the look-ahead, the command is the
+minimum-deviation velocity outside the union of all the cones instead
+(``kernels.multi``), so one track alone always gets its single-cone answer.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 
 from schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Track, Tracks, VehicleState
 from services.kernels.geometry import detect_row
+from services.kernels.multi import many_row
 from services.kernels.guidance import guidance_commands, guidance_row
 from services.kernels.resolution import MODE_EMERGENCY, MODE_NONE, resolve_row
 from services.kernels.route import planned_path, route_desired_velocity
@@ -178,8 +182,32 @@ def _resolutions(state: AvoidanceState, p: list[float], v_d: list[float], threat
             p[0], p[1], p[2], v_d[0], v_d[1], v_d[2], pix, piy, piz, vix, viy, viz, reserve,
             config.lookahead_s, config.speed_min_mps, config.speed_max_mps, config.side_hold_rad, *side,
         )
-        rows.append((mode, distance, t_in, [vx, vy, vz]))
+        rows.append((mode, distance, t_in, [vx, vy, vz], reserve))
     return rows
+
+
+def _conflict_free(v: list[float], p: list[float], threats, rows, config: AvoidanceConfig) -> bool:
+    """``v`` enters no track's reserve within the look-ahead (the reserves of ``rows``)."""
+    for (track, _), row in zip(threats, rows):
+        (pix, piy, piz), (vix, viy, viz) = track.position, track.velocity
+        if detect_row(pix - p[0], piy - p[1], piz - p[2], v[0] - vix, v[1] - viy, v[2] - viz,
+                      row[4], config.lookahead_s, math.inf)[0]:
+            return False
+    return True
+
+
+def _union(p: list[float], v_d: list[float], threats, rows, config: AvoidanceConfig) -> tuple[int, list[float]]:
+    """The minimum-deviation velocity outside every track's cone at once (``kernels.multi``).
+
+    The same reserves as the single resolutions, hysteresis included.
+    """
+    k = len(threats)
+    out_v, active = np.empty(3), np.zeros(k, np.bool_)
+    mode = many_row(np.array(p, dtype=np.float64), np.array(v_d, dtype=np.float64),
+                    np.array([t.position for t, _ in threats]), np.array([t.velocity for t, _ in threats]),
+                    np.array([row[4] for row in rows]), k, config.lookahead_s, config.speed_min_mps,
+                    config.speed_max_mps, config.side_hold_rad, out_v, active)
+    return int(mode), out_v.tolist()
 
 
 def _most_urgent(rows) -> int | None:
@@ -214,7 +242,9 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
     rows = _resolutions(state, p, v_d, threats, config)
     chosen = _most_urgent(rows)
     if chosen is not None:
-        res_mode, _, _, v_cmd = rows[chosen]
+        res_mode, v_cmd = rows[chosen][0], rows[chosen][3]
+        if len(rows) > 1 and res_mode != MODE_EMERGENCY and not _conflict_free(v_cmd, p, threats, rows, config):
+            res_mode, v_cmd = _union(p, v_d, threats, rows, config)
         threat = threats[chosen][0]
         threat_id = threat.track_id
         mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID

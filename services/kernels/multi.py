@@ -10,10 +10,13 @@ surface (the nappe that matters) is the zero set of
 
 negative outside, positive inside. A cone is *triggered* when the desired
 velocity's relative path enters intruder ``k``'s reserve sphere within the
-look-ahead (``t_in <= T``, exactly :func:`resolution.resolve_row`'s trigger);
-untriggered cones do not constrain the answer.
+look-ahead (``t_in <= T``, exactly :func:`resolution.resolve_row`'s trigger).
 
-The problem is ``min |v - v_d|`` over ``v`` outside every triggered cone.
+The problem is ``min |v - v_d|`` over ``v`` outside every triggered cone;
+if the answer would take the UAV into the reserve of an intruder whose cone
+was not triggered, within the look-ahead, that cone is triggered too and the
+problem solved again (each pass adds a cone, so at most K passes): the
+answer enters no intruder's reserve within the look-ahead.
 
 Why the candidate set is exact (without speed limits). The feasible set is
 closed; its boundary is made of pieces of cone surfaces. A minimiser ``v*``
@@ -491,6 +494,114 @@ def _consider(v, v_d, best, best_d2):
 
 
 @njit(cache=True)
+def _union(p_o, v_d, p_i, v_i, reserve, n, n_trig, trig, apex, e, c, sin_a, horizon, v_min, v_max, special_tol,
+           out_v):
+    """The nearest candidate to ``v_d`` outside every cone in ``trig``, into ``out_v``; False if none."""
+    best = np.empty(3)
+    best_d2 = INF
+    cand = np.empty(3)
+    # 2. single projections.
+    for q in range(n):
+        if not trig[q]:
+            continue
+        m, x, y, z = resolve_row(p_o[0], p_o[1], p_o[2], v_d[0], v_d[1], v_d[2],
+                                 p_i[q, 0], p_i[q, 1], p_i[q, 2], v_i[q, 0], v_i[q, 1], v_i[q, 2],
+                                 reserve[q], horizon, v_min, v_max, special_tol, 0.0, 0.0, 0.0)
+        if m != MODE_TANGENT:
+            continue
+        cand[0], cand[1], cand[2] = x, y, z
+        if _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, q, -1, -1):
+            best_d2 = _consider(cand, v_d, best, best_d2)
+    # 3. pairwise points; every converged one is kept as a seed of the triples.
+    idx = np.empty(n_trig, np.int64)
+    t = 0
+    for q in range(n):
+        if trig[q]:
+            idx[t] = q
+            t += 1
+    pts = np.zeros((n, n, _N_SEEDS, 3))
+    ok = np.zeros((n, n, _N_SEEDS), np.bool_)
+    seeds = np.empty((_N_SEEDS, 3))
+    clipped = np.empty(3)
+    for a in range(n_trig):
+        j = idx[a]
+        for b in range(a + 1, n_trig):
+            k = idx[b]
+            scale = 1.0
+            for q in (j, k):
+                du = v_d - apex[q]
+                scale = max(scale, np.sqrt(_dot(du, du)))
+            seeds[0] = v_d
+            _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], 1.0, special_tol, seeds[1])
+            _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], -1.0, special_tol, seeds[2])
+            _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], 1.0, special_tol, seeds[3])
+            _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], -1.0, special_tol, seeds[4])
+            n_seeds = _N_FIXED + _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, _N_FIXED)
+            for s in range(n_seeds):
+                if not _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, cand):
+                    continue
+                pts[j, k, s] = cand
+                ok[j, k, s] = True
+                if not _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, -1):
+                    continue
+                if _speed_ok(cand, v_min, v_max):
+                    best_d2 = _consider(cand, v_d, best, best_d2)
+                    continue
+                limit = v_max if np.sqrt(_dot(cand, cand)) > v_max else v_min
+                if limit <= 0.0:
+                    continue
+                for w in range(2):
+                    start = cand.copy()
+                    if w == 1:
+                        start *= limit / np.sqrt(_dot(cand, cand))
+                    if (_vertex(apex, e, c, j, k, -1, limit, start, scale, clipped)
+                            and _speed_ok(clipped, v_min, v_max)
+                            and _outside_others(clipped, p_o, p_i, v_i, reserve, trig, n, j, k, -1)):
+                        best_d2 = _consider(clipped, v_d, best, best_d2)
+    # 4. triple vertices, seeded by the pairwise points of their three pairs.
+    for a in range(n_trig):
+        j = idx[a]
+        for b in range(a + 1, n_trig):
+            k = idx[b]
+            for d in range(b + 1, n_trig):
+                m3 = idx[d]
+                scale = 1.0
+                for q in (j, k, m3):
+                    du = v_d - apex[q]
+                    scale = max(scale, np.sqrt(_dot(du, du)))
+                for pj, pk in ((j, k), (j, m3), (k, m3)):
+                    for s in range(_N_SEEDS):
+                        if not ok[pj, pk, s]:
+                            continue
+                        if not _vertex(apex, e, c, j, k, m3, 0.0, pts[pj, pk, s], scale, cand):
+                            continue
+                        if (_speed_ok(cand, v_min, v_max)
+                                and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, m3)):
+                            best_d2 = _consider(cand, v_d, best, best_d2)
+    # 5. apexes: where a surface is not smooth, possibly a corner of the feasible set.
+    for q in range(n):
+        if not trig[q]:
+            continue
+        cand[:] = apex[q]
+        if _speed_ok(cand, v_min, v_max) and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, q, -1, -1):
+            best_d2 = _consider(cand, v_d, best, best_d2)
+    if best_d2 < INF:
+        out_v[:] = best
+        return True
+    return False
+
+
+@njit(cache=True)
+def _enters(v, p_o, p_i, v_i, reserve, q, horizon):
+    """Velocity ``v`` takes the own UAV into intruder q's reserve within the look-ahead."""
+    rx, ry, rz = p_i[q, 0] - p_o[0], p_i[q, 1] - p_o[1], p_i[q, 2] - p_o[2]
+    ux, uy, uz = v[0] - v_i[q, 0], v[1] - v_i[q, 1], v[2] - v_i[q, 2]
+    lo, hi = quadratic_interval(rx * rx + ry * ry + rz * rz, rx * ux + ry * uy + rz * uz,
+                                ux * ux + uy * uy + uz * uz, reserve[q] * reserve[q])
+    return lo < hi and lo < horizon and hi > 0.0
+
+
+@njit(cache=True)
 def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol, out_v, active):
     """One own UAV against intruders ``0..n-1``: the mode, ``out_v`` and ``active`` filled in."""
     for q in range(active.shape[0]):
@@ -543,98 +654,23 @@ def many_row(p_o, v_d, p_i, v_i, reserve, n, horizon, v_min, v_max, special_tol,
         out_v[:] = v_d
         return MODE_NONE
     else:
+        # The cones v_d triggers, then every cone the answer would enter, until it enters none
+        # (at most n passes: each adds a cone).
+        while True:
+            found = _union(p_o, v_d, p_i, v_i, reserve, n, n_trig, trig, apex, e, c, sin_a, horizon, v_min,
+                           v_max, special_tol, out_v)
+            added = False
+            if found:
+                for q in range(n):
+                    if not trig[q] and _enters(out_v, p_o, p_i, v_i, reserve, q, horizon):
+                        trig[q] = True
+                        n_trig += 1
+                        added = True
+            if not added:
+                break
         for q in range(n):
             active[q] = trig[q]
-        best = np.empty(3)
-        best_d2 = INF
-        cand = np.empty(3)
-        # 2. single projections.
-        for q in range(n):
-            if not trig[q]:
-                continue
-            m, x, y, z = resolve_row(p_o[0], p_o[1], p_o[2], v_d[0], v_d[1], v_d[2],
-                                     p_i[q, 0], p_i[q, 1], p_i[q, 2], v_i[q, 0], v_i[q, 1], v_i[q, 2],
-                                     reserve[q], horizon, v_min, v_max, special_tol, 0.0, 0.0, 0.0)
-            if m != MODE_TANGENT:
-                continue
-            cand[0], cand[1], cand[2] = x, y, z
-            if _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, q, -1, -1):
-                best_d2 = _consider(cand, v_d, best, best_d2)
-        # 3. pairwise points; every converged one is kept as a seed of the triples.
-        idx = np.empty(n_trig, np.int64)
-        t = 0
-        for q in range(n):
-            if trig[q]:
-                idx[t] = q
-                t += 1
-        pts = np.zeros((n, n, _N_SEEDS, 3))
-        ok = np.zeros((n, n, _N_SEEDS), np.bool_)
-        seeds = np.empty((_N_SEEDS, 3))
-        clipped = np.empty(3)
-        for a in range(n_trig):
-            j = idx[a]
-            for b in range(a + 1, n_trig):
-                k = idx[b]
-                scale = 1.0
-                for q in (j, k):
-                    du = v_d - apex[q]
-                    scale = max(scale, np.sqrt(_dot(du, du)))
-                seeds[0] = v_d
-                _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], 1.0, special_tol, seeds[1])
-                _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], -1.0, special_tol, seeds[2])
-                _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], 1.0, special_tol, seeds[3])
-                _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], -1.0, special_tol, seeds[4])
-                n_seeds = _N_FIXED + _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, _N_FIXED)
-                for s in range(n_seeds):
-                    if not _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, cand):
-                        continue
-                    pts[j, k, s] = cand
-                    ok[j, k, s] = True
-                    if not _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, -1):
-                        continue
-                    if _speed_ok(cand, v_min, v_max):
-                        best_d2 = _consider(cand, v_d, best, best_d2)
-                        continue
-                    limit = v_max if np.sqrt(_dot(cand, cand)) > v_max else v_min
-                    if limit <= 0.0:
-                        continue
-                    for w in range(2):
-                        start = cand.copy()
-                        if w == 1:
-                            start *= limit / np.sqrt(_dot(cand, cand))
-                        if (_vertex(apex, e, c, j, k, -1, limit, start, scale, clipped)
-                                and _speed_ok(clipped, v_min, v_max)
-                                and _outside_others(clipped, p_o, p_i, v_i, reserve, trig, n, j, k, -1)):
-                            best_d2 = _consider(clipped, v_d, best, best_d2)
-        # 4. triple vertices, seeded by the pairwise points of their three pairs.
-        for a in range(n_trig):
-            j = idx[a]
-            for b in range(a + 1, n_trig):
-                k = idx[b]
-                for d in range(b + 1, n_trig):
-                    m3 = idx[d]
-                    scale = 1.0
-                    for q in (j, k, m3):
-                        du = v_d - apex[q]
-                        scale = max(scale, np.sqrt(_dot(du, du)))
-                    for pj, pk in ((j, k), (j, m3), (k, m3)):
-                        for s in range(_N_SEEDS):
-                            if not ok[pj, pk, s]:
-                                continue
-                            if not _vertex(apex, e, c, j, k, m3, 0.0, pts[pj, pk, s], scale, cand):
-                                continue
-                            if (_speed_ok(cand, v_min, v_max)
-                                    and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, j, k, m3)):
-                                best_d2 = _consider(cand, v_d, best, best_d2)
-        # 5. apexes: where a surface is not smooth, possibly a corner of the feasible set.
-        for q in range(n):
-            if not trig[q]:
-                continue
-            cand[:] = apex[q]
-            if _speed_ok(cand, v_min, v_max) and _outside_others(cand, p_o, p_i, v_i, reserve, trig, n, q, -1, -1):
-                best_d2 = _consider(cand, v_d, best, best_d2)
-        if best_d2 < INF:
-            out_v[:] = best
+        if found:
             return MODE_TANGENT
         esc = urgent
     rx, ry, rz = p_i[esc, 0] - p_o[0], p_i[esc, 1] - p_o[1], p_i[esc, 2] - p_o[2]

@@ -28,7 +28,7 @@ import msgspec
 
 from schemas import load_scenario, stamp_of
 from services.graph import PIPELINE, make_core
-from services.launch import aca, free_port, loopback_endpoint, peer_config, spawn, stop_all, wait_for_port
+from services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
 from services.runtime.node import Node
 from services.runtime.serve import install_stop_handlers, wait_until_up
 from services.runtime.zenoh_bus import ZenohBus
@@ -156,12 +156,10 @@ class _Relays:
 def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
     """Pipeline figures and their floor, interleaved in blocks so both see the same machine."""
     log_dir = Path(tempfile.mkdtemp(prefix="aca-bench-"))
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    children = [spawn("router", aca("router", "--listen", endpoint), log_dir)]
+    children: list = []
     bus = None
     try:
-        wait_for_port(port, time.monotonic() + 30)
+        endpoint = start_router(log_dir, children)
         bus = ZenohBus(peer_config(endpoint))
         pipeline = _Pipeline(endpoint, SCENARIO, bus, log_dir)
         _, truths = make_core("sim", load_scenario(SCENARIO)).start(None)

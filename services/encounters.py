@@ -100,17 +100,10 @@ class IntruderDetection(Struct, kw_only=True, gc=False):
     t_out_s: float | None
 
 
-class EncounterMultiResult(Struct, kw_only=True, gc=False):
+class EncounterMultiResult(EncounterResult, kw_only=True, gc=False):
     """Output line of a valid multi-intruder encounter: the most urgent intruder's detection,
-    the joint resolution, and every intruder's detection."""
+    the joint resolution (the fields of :class:`EncounterResult`), then every intruder's detection."""
 
-    id: str
-    conflict: bool
-    t_cpa_s: float
-    d_cpa_m: float
-    t_in_s: float | None
-    t_out_s: float | None
-    resolution: EncounterResolution
     intruders: list[IntruderDetection]
 
 

@@ -60,6 +60,15 @@ def wait_for_port(port: int, deadline: float) -> None:
     raise TimeoutError(f"router on port {port} did not come up")
 
 
+def start_router(log_dir: Path, children: list) -> str:
+    """A router process of our own on a free loopback port, appended to ``children``; its endpoint once it listens."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    children.append(spawn("router", aca("router", "--listen", endpoint), log_dir))
+    wait_for_port(port, time.monotonic() + 30.0)
+    return endpoint
+
+
 def aca(*args: str) -> list[str]:
     """The command line of an `aca` verb in a child process (the same interpreter)."""
     return [sys.executable, "-m", "services.cli", *args]
@@ -121,10 +130,7 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
     bus = None
     try:
         if connect is None:
-            port = free_port()
-            connect = f"tcp/127.0.0.1:{port}"
-            children.append(spawn("router", aca("router", "--listen", connect), log_dir))
-            wait_for_port(port, time.monotonic() + 30.0)
+            connect = start_router(log_dir, children)
         bus = ZenohBus(peer_config(connect))
         flight = Flight(scenario)
         Collector(flight, bus, namespace)

@@ -276,19 +276,17 @@ def _run_in_process(scenario, cores, inputs, produced, expected, replayed, names
 def _run_distributed(scenario, cores, inputs, produced, expected, replayed, namespace) -> None:
     import tempfile
 
-    from services.launch import aca, free_port, peer_config, loopback_endpoint, spawn, stop_all, wait_for_port
+    from services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
     from services.runtime.serve import wait_until_up
     from services.runtime.zenoh_bus import ZenohBus
 
     log_dir = Path(tempfile.mkdtemp(prefix="aca-replay-"))
     scenario_path = log_dir / "scenario.json"
     scenario_path.write_bytes(msgspec.json.encode(scenario))
-    port = free_port()
-    router = f"tcp/127.0.0.1:{port}"
-    children = [spawn("router", aca("router", "--listen", router), log_dir)]
+    children: list = []
     bus = None
     try:
-        wait_for_port(port, time.monotonic() + 30)
+        router = start_router(log_dir, children)
         for core in cores:
             argv = aca("service", core.service, "--vehicle", core.vehicle, "--scenario", str(scenario_path),
                        "--connect", router, "--listen", loopback_endpoint(), "--namespace", namespace)

@@ -9,6 +9,7 @@ is as wrong as a NaN, and both would poison a filter or a command.
 """
 
 import math
+import sys
 
 from msgspec import Struct
 
@@ -36,13 +37,52 @@ def _unit(name: str) -> str | None:
     return None
 
 
-def first_invalid(msg: Struct, path: str = "$") -> str | None:
+_FINITE = sys.float_info.max
+_LIMITS: dict[type, tuple[tuple[str, float], ...]] = {}
+
+
+def _limits(cls: type) -> tuple[tuple[str, float], ...]:
+    """Each field of ``cls`` with the largest magnitude it may hold (the largest float when unbounded)."""
+    limits = _LIMITS.get(cls)
+    if limits is None:
+        limits = _LIMITS[cls] = tuple((name, BOUNDS.get(_unit(name), _FINITE)) for name in cls.__struct_fields__)
+    return limits
+
+
+def _plausible(msg: Struct) -> bool:
+    """Whether every number in ``msg`` is finite and within its bound: the check alone, no message built.
+
+    ``-limit <= v <= limit`` is False for NaN and for ±inf, so one comparison
+    is the whole test; every message on every hop goes through here.
+    """
+    for name, limit in _limits(type(msg)):
+        value = getattr(msg, name)
+        if isinstance(value, float):
+            if not -limit <= value <= limit:
+                return False
+        elif isinstance(value, list):
+            for item in value:
+                if isinstance(item, float):
+                    if not -limit <= item <= limit:
+                        return False
+                elif isinstance(item, Struct) and not _plausible(item):
+                    return False
+        elif isinstance(value, Struct) and not _plausible(value):
+            return False
+    return True
+
+
+def first_invalid(msg: Struct) -> str | None:
     """The first field with a non-finite or implausible number, as ``"`$.field` = value: why"``; None if fine."""
+    return None if _plausible(msg) else _first_invalid(msg, "$")
+
+
+def _first_invalid(msg: Struct, path: str) -> str | None:
     for name in msg.__struct_fields__:
         value = getattr(msg, name)
         where = f"{path}.{name}"
         if isinstance(value, Struct):
-            bad = first_invalid(value, where)
+            bad = _first_invalid(value, where)
         elif isinstance(value, list):
             bad = _check_list(value, where, _unit(name))
         elif isinstance(value, float):
@@ -57,7 +97,7 @@ def first_invalid(msg: Struct, path: str = "$") -> str | None:
 def _check_list(values: list, path: str, unit: str | None) -> str | None:
     for i, item in enumerate(values):
         if isinstance(item, Struct):
-            bad = first_invalid(item, f"{path}[{i}]")
+            bad = _first_invalid(item, f"{path}[{i}]")
         elif isinstance(item, float):
             bad = _check_number(item, f"{path}[{i}]", unit)
         else:

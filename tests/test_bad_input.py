@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas import Assessment, ConflictAssessment, Header, Track, Tracks, VehicleState, first_invalid, load_scenario
+from schemas.validate import BOUNDS
 from services.avoidance import step as avoidance
 
 SCENARIO = load_scenario("""
@@ -72,3 +73,26 @@ def test_avoidance_command_is_always_finite_and_within_limits(state, msgs):
     assert abs(cmd.pitch_rate_cmd_radps) <= CONFIG.pitch_rate_max_radps + 1e-12
     assert CONFIG.speed_min_mps <= cmd.speed_cmd_mps <= CONFIG.speed_max_mps
     assert cmd.mode in ("nominal", "avoid", "emergency", "return")
+
+
+anything = st.one_of(st.floats(), st.sampled_from([math.nan, math.inf, -math.inf, 1e300, BOUNDS["m"], BOUNDS["mps"],
+                                                   math.nextafter(BOUNDS["m"], math.inf), -BOUNDS["rad"] * 2]))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(anything, min_size=48, max_size=48), st.integers(0, 3))
+def test_first_invalid_names_a_field_exactly_when_one_is_implausible(values, n_tracks):
+    """The fast check and the walk that names the field agree: same verdict, and that the walk finds it."""
+    header = Header(stamp_ns=0, seq=0, source="fuzz")
+    own = VehicleState(header=header, vehicle="own", position=values[0:3], velocity=values[3:6], speed_mps=values[6],
+                       heading_rad=values[7], flight_path_rad=values[8], roll_rad=values[9], equipped=True)
+    tracks = Tracks(header=header, vehicle="own", tracks=[
+        Track(track_id=f"T{k}", status="confirmed", position=values[10:13], velocity=values[13:16],
+              covariance=values[12:48]) for k in range(n_tracks)])
+    for msg, numbers, limits in (
+            (own, values[0:10], [BOUNDS["m"]] * 3 + [BOUNDS["mps"]] * 4 + [BOUNDS["rad"]] * 3),
+            (tracks, values[10:48] if n_tracks else [],
+             [BOUNDS["m"]] * 3 + [BOUNDS["mps"]] * 3 + [1.8e308] * 32)):
+        implausible = any(not (math.isfinite(v) and abs(v) <= lim) for v, lim in zip(numbers, limits))
+        reason = first_invalid(msg)
+        assert (reason is not None) == implausible, (reason, numbers)

@@ -13,10 +13,18 @@ driven one message at a time with the same truth payload. The two run in
 alternating blocks with every process up throughout, so both see the same
 machine. The floor's latency is what the transport alone costs; its rate
 the most ticks per second any lockstep chain of five hops could reach.
+
+Where the time goes: the CPU time each process spent per tick (or per
+round trip of the floor), read from the kernel's per-process accounting
+around each block, and each service's own step time (from its health):
+the steps are a small part; most of it is receiving and sending (a tick's
+truths reach three services and its tracks two, each relay message one).
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -26,7 +34,7 @@ from pathlib import Path
 
 import msgspec
 
-from schemas import load_scenario, stamp_of
+from schemas import Health, load_scenario, stamp_of, wildcard
 from services.graph import PIPELINE, make_core
 from services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
 from services.runtime.node import Node
@@ -35,6 +43,31 @@ from services.runtime.zenoh_bus import ZenohBus
 
 SCENARIO = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "paper.toml"
 RELAYS = 4
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far (Linux ``/proc``), in s."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class _CpuMeter:
+    """CPU time per process summed over the blocks it is asked to time; this process as ``driver``."""
+
+    def __init__(self, children):
+        self.pids = {c.name: c.proc.pid for c in children} | {"driver": os.getpid()}
+        self.spent_s = dict.fromkeys(self.pids, 0.0)
+
+    def timed(self, run):
+        before = {name: _cpu_s(pid) for name, pid in self.pids.items()}
+        result = run()
+        for name, pid in self.pids.items():
+            self.spent_s[name] += _cpu_s(pid) - before[name]
+        return result
+
+    def per_tick_us(self, ticks: int) -> dict[str, float]:
+        return {name: round(s / ticks * 1e6, 1) for name, s in self.spent_s.items()}
 
 
 def _percentiles(samples_us: list[float]) -> dict:
@@ -97,11 +130,30 @@ class _Pipeline:
 
         sim.step = gated
         self.node = Node(sim, self.timed, self.namespace)
+        self.health: dict[str, Health] = {}
+        decode = msgspec.json.Decoder(Health).decode
+
+        def on_health(_k: str, payload: bytes) -> None:
+            health = decode(payload)
+            self.health[health.service] = health
+
+        bus.subscribe(wildcard("health", self.namespace), on_health)
 
     def wait_up(self, log_dir: Path) -> None:
         if not wait_until_up(self.bus, self.namespace, {(s, self.vehicle) for s in PIPELINE}, threading.Event(),
                              timeout_s=180.0):
             raise TimeoutError(f"services not up after 180 s; logs in {log_dir}")
+
+    def step_p50_us(self, ticks: int, timeout_s: float = 5.0) -> dict[str, float]:
+        """Each service's step p50 from its first health message that counts ``ticks`` outputs (one a tick)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.bus.lock:
+                health = dict(self.health)
+            if set(PIPELINE) <= set(health) and all(health[s].outputs >= ticks for s in PIPELINE):
+                return {s: round(health[s].step_p50_us, 1) for s in PIPELINE}
+            time.sleep(0.05)
+        raise TimeoutError(f"no health message counting {ticks} outputs from every service")
 
     def run_block(self, ticks: int) -> float:
         """Fly ``ticks`` lockstep ticks; their wall time in s."""
@@ -173,14 +225,17 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
         warm = len(pipeline.timed.latency_us)
         floor_us: list[float] = []
         pipe_s = floor_s = 0.0
+        pipe_cpu, floor_cpu = _CpuMeter(children), _CpuMeter(children)
         for _ in range(blocks):
-            pipe_s += pipeline.run_block(per_block)
-            floor_s += relays.run_block(per_block, floor_us)
+            pipe_s += pipe_cpu.timed(lambda: pipeline.run_block(per_block))
+            floor_s += floor_cpu.timed(lambda: relays.run_block(per_block, floor_us))
         latency = pipeline.timed.latency_us[warm:]
+        step_p50_us = pipeline.step_p50_us(per_block * (blocks + 1))
     finally:
         stop_all(children)
         if bus is not None:
             bus.close()
+    shutil.rmtree(log_dir, ignore_errors=True)  # kept only when a run failed, for its logs
     result = {
         "latency_us": _percentiles(latency),
         "lockstep_ticks_per_s": per_block * blocks / pipe_s,
@@ -194,7 +249,15 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
         "p99_under_2ms": result["latency_us"]["p99"] < 2000.0,
         "lockstep_at_least_half_floor": result["lockstep_vs_floor_rate"] >= 0.5,
     }
-    result["ticks"] = per_block * blocks
+    ticks_run = per_block * blocks
+    result["cpu_us_per_tick"] = {
+        "pipeline": {name: us for name, us in pipe_cpu.per_tick_us(ticks_run).items()
+                     if not name.startswith("relay-")},
+        "floor": {name: us for name, us in floor_cpu.per_tick_us(ticks_run).items()
+                  if name.startswith("relay-") or name in ("router", "driver")},
+    }
+    result["step_p50_us"] = step_p50_us
+    result["ticks"] = ticks_run
     return result
 
 

@@ -59,3 +59,22 @@ def test_bench_montecarlo_reports_rates_and_the_services_agree():
         assert math.isfinite(report[key]) and report[key] > 0
     assert report["services_match_engine"] is True
     assert report["encounters"] == 8
+
+
+@pytest.mark.timeout(240)
+def test_bench_pipeline_reports_latency_rate_and_where_the_cpu_goes():
+    from services.bench_pipeline import bench_pipeline
+
+    report = bench_pipeline(ticks=90, blocks=3)
+    json.dumps(report)
+    for key in ("latency_us", "floor_us"):
+        assert report[key]["p50"] <= report[key]["p99"] and positive_finite(report[key]["p50"]), report[key]
+    assert positive_finite(report["lockstep_ticks_per_s"]) and positive_finite(report["floor_ticks_per_s"])
+    assert report["ticks"] == 90
+    cpu = report["cpu_us_per_tick"]
+    assert set(cpu["pipeline"]) == {"router", "driver", "perception-uav2", "estimation-uav2", "conflict-uav2",
+                                    "avoidance-uav2"}
+    assert set(cpu["floor"]) == {"router", "driver", "relay-0", "relay-1", "relay-2", "relay-3"}
+    assert sum(cpu["pipeline"].values()) > 0 and sum(cpu["floor"].values()) > 0
+    assert set(report["step_p50_us"]) == {"perception", "estimation", "conflict", "avoidance"}
+    assert all(positive_finite(v) for v in report["step_p50_us"].values()), report["step_p50_us"]

@@ -16,7 +16,7 @@ import msgspec
 from schemas import TOPICS, AvoidanceCommand, ConflictAssessment, Scenario, VehicleState, split_key, wildcard
 from services.graph import instances, make_core
 from services.runtime.bus import MemoryBus
-from services.runtime.node import Node, Reject, screen
+from services.runtime.node import MAX_STAMP_JUMP_NS, Node, Reject, screen
 
 NAMESPACE = "aca"
 
@@ -57,12 +57,17 @@ class Collector:
         self.namespace = namespace
         self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in self.KINDS}
         self._parts_of: dict = {}
+        self._last_stamp: dict[str, int] = {}
         self.rejected = 0
         for topic in self.KINDS:
             bus.subscribe(wildcard(topic, namespace), self.handle)
 
     def handle(self, k: str, payload: bytes) -> None:
-        """Keep a message that passes the services' own screening (:func:`screen`); drop and count the rest."""
+        """Keep a message that passes the services' own screening (:func:`screen`) and is newer than the
+        last of its key, by less than a stamp jump (as a node judges it); drop and count the rest.
+
+        Every producer's stamps rise, so a stale, replayed or far-future message is a forgery or a
+        fault, and the report must not fly it."""
         try:
             parts = self._parts_of.get(k) or self._parts_of.setdefault(k, split_key(k, self.namespace))
             topic = parts.topic.name
@@ -70,6 +75,11 @@ class Collector:
         except (Reject, ValueError):  # ValueError: a key outside the registry
             self.rejected += 1
             return
+        stamp, last = msg.header.stamp_ns, self._last_stamp.get(k)
+        if last is not None and not 0 < stamp - last <= MAX_STAMP_JUMP_NS:
+            self.rejected += 1
+            return
+        self._last_stamp[k] = stamp
         getattr(self.flight, self.KINDS[topic]).append(msg)
 
 

@@ -67,3 +67,27 @@ def test_recorded_messages_carry_stamps_from_the_scenario_clock():
     stamps = sorted({t.header.stamp_ns for t in flight.truths})
     assert stamps[:3] == [0, 50_000_000, 100_000_000]
     assert [c.header.stamp_ns for c in flight.consumed_commands()] == stamps[:-1]
+
+
+def test_collector_keeps_only_rising_stamps_per_key():
+    """A stale, replayed or far-future message on a collected key never reaches the report."""
+    from schemas import Header, VehicleState, key
+    from services.runtime.bus import MemoryBus
+    from services.runtime.node import MAX_STAMP_JUMP_NS
+    from services.simulate import Collector, Flight
+
+    bus, flight = MemoryBus(), Flight(load_scenario(SCENARIOS[0]))
+    collector = Collector(flight, bus, "aca")
+
+    def truth(vehicle, stamp):
+        msg = VehicleState(header=Header(stamp_ns=stamp, seq=0, source="sim"), vehicle=vehicle,
+                           position=[0.0, 0.0, 100.0], velocity=[30.0, 0.0, 0.0], speed_mps=30.0, heading_rad=1.5,
+                           flight_path_rad=0.0, roll_rad=0.0)
+        bus.publish(key("truth", vehicle), msgspec.json.encode(msg))
+
+    for vehicle, stamp in [("a", 0), ("b", 0), ("a", 100), ("a", 100), ("a", 50), ("b", 100),
+                           ("a", 100 + MAX_STAMP_JUMP_NS + 1), ("a", 200)]:
+        truth(vehicle, stamp)
+    assert [(t.vehicle, t.header.stamp_ns) for t in flight.truths] == [("a", 0), ("b", 0), ("a", 100), ("b", 100),
+                                                                        ("a", 200)]
+    assert collector.rejected == 3

@@ -59,6 +59,8 @@ CA = "ca"
 ROUTER_NAMES = ("localhost", "127.0.0.1")
 """Names the router's certificate is always valid for (clients check the name they connect to)."""
 CA_DAYS, LEAF_DAYS = 3650, 825
+PLAIN_ROUTER = Path(__file__).resolve().parents[1] / "deploy" / "zenoh" / "router.json5"
+"""The plain router's config, whose QoS rules (what leaves by the radio may be dropped) the secured one keeps."""
 _NAME = re.compile(r"[A-Za-z0-9_.-]+")
 
 
@@ -237,13 +239,24 @@ def _tls(creds: Credentials, side: str) -> dict:
             f"{side}_private_key": str(creds.key)}
 
 
+def _set_only(value):
+    """``value`` without the unset (null) entries Zenoh fills in when it reads a config back."""
+    if isinstance(value, dict):
+        return {k: _set_only(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_set_only(v) for v in value]
+    return value
+
+
 def router_config(certs: Path, scenario: Scenario, namespace: str, listen: list[str] | None = None) -> dict:
-    """The router's config: TLS only, client certificates required, the generated access control."""
+    """The router's config: TLS only, client certificates required, the generated access control, and the
+    plain router's QoS rules (deploy/hosts.md: the radio interface they name)."""
     config = {"mode": "router",
               "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
               "transport": {"link": {"protocols": ["tls"],
                                      "tls": {**_tls(credentials(certs, ROUTER), "listen"), "enable_mtls": True}}},
-              "access_control": access_control(scenario, namespace)}
+              "access_control": access_control(scenario, namespace),
+              "qos": _set_only(json.loads(zenoh.Config.from_file(str(PLAIN_ROUTER)).get_json("qos")))}
     if listen is not None:
         config["listen"] = {"endpoints": listen}
     return config

@@ -146,7 +146,9 @@ def test_shipped_router_config_is_the_generated_one():
     path, text = router_file("/etc/aca/certs", PAPER, "aca", ["tls/0.0.0.0:7447"])
     assert (ROOT / "deploy" / "secure" / "router.json5").read_text() == text, \
         "regenerate: aca certs /etc/aca/certs --scenario deploy/scenarios/paper.toml; copy its router.json5"
-    zenoh.Config.from_json5(text)
+    secured, plain = zenoh.Config.from_json5(text), zenoh.Config.from_file(str(ROOT / "deploy/zenoh/router.json5"))
+    assert json.loads(secured.get_json("qos")) == json.loads(plain.get_json("qos"))  # the radio may drop, secured too
+    assert json.loads(secured.get_json("qos/network"))[0]["overwrite"]["congestion_control"] == "drop"
 
 
 @pytest.mark.timeout(60)

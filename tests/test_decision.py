@@ -135,7 +135,7 @@ def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, reserve, n, ids, wa
             if ids[t, k] == threat:
                 hint = k
                 break
-        avoid_tick(stamps[t], stamps[t], data_stamps[t], p_own[t], v_own[t], p_tr[t], v_tr[t], reserve[t], n[t],
+        avoid_tick(stamps[t], stamps[t], data_stamps[t], data_stamps[t], p_own[t], v_own[t], p_tr[t], v_tr[t], reserve[t], n[t],
                    hint, waypoints, n_wp, prm, state_f, state_i, out[t])
         chosen = int(out[t, O_CHOSEN])
         if chosen >= 0:
@@ -202,6 +202,28 @@ def test_avoid_tick_from_njit_is_the_step(ticks):
             o[O_ROLL], o[O_Q], o[O_SPEED], o[O_DEV])
         chosen = int(o[O_CHOSEN])
         assert cmd.threat_track_id == (f"id{ids[i, chosen]}" if chosen >= 0 else UNSET)
+
+
+def test_late_tracks_are_flown_forward_to_the_own_state_stamp():
+    """Tracks 0.3 s older than the own state (live data arriving late) are resolved where their velocities
+    have taken them by the own state's time: the command equals the one on tracks of that time."""
+    stamp, lag_ns = 50 * DT_NS, 3 * DT_NS
+    own = own_state([200.0, 0.0, 1000.0], [40.0, 0.0, 0.0], stamp)
+    rows = [([1500.0, 60.0, 1000.0], [-40.0, 0.0, 0.0]), ([1900.0, -300.0, 1010.0], [-30.0, 20.0, 0.0])]
+    lag = lag_ns * 1e-9
+    moved = [([p + lag * v for p, v in zip(pos, vel)], vel) for pos, vel in rows]
+
+    def command(track_rows, tracks_stamp):
+        trk = Tracks(header=header(tracks_stamp), vehicle="own", tracks=track_list(track_rows))
+        assessment = ConflictAssessment(header=header(stamp - lag_ns), vehicle="own", assessments=[
+            Assessment(track_id=t.track_id, conflict=True, t_cpa_s=0.0, d_cpa_m=0.0, threat_level=2,
+                       reserve_m=180.0) for t in trk.tracks])
+        return avoidance.step(avoidance.AvoidanceState(), own, trk, assessment, AVOID)[1]
+
+    late, current = command(rows, stamp - lag_ns), command(moved, stamp)
+    assert late.mode == current.mode == "avoid"
+    assert late == current
+    assert command(rows, stamp).velocity != late.velocity  # the 0.3 s matter: 12 m of closure
 
 
 # --- stale data: the contingency ------------------------------------------------------------------------------------

@@ -245,8 +245,8 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
                         state.contingency_since_ns], dtype=np.int64)
     data_stamp = min(tracks.header.stamp_ns, assessment.header.stamp_ns)
     out = np.empty(OUT)
-    avoid_tick(stamp, own_stamp, data_stamp, pv[0], pv[1], p_tr, v_tr, reserves, k, hint_row, config.waypoints,
-               len(config.route), config.kernel_params, state_f, state_i, out)
+    avoid_tick(stamp, own_stamp, data_stamp, tracks.header.stamp_ns, pv[0], pv[1], p_tr, v_tr, reserves, k,
+               hint_row, config.waypoints, len(config.route), config.kernel_params, state_f, state_i, out)
 
     o, f, i = out.tolist(), state_f.tolist(), state_i.tolist()
     mode = int(o[O_MODE])

@@ -31,20 +31,21 @@ Assessment — ``assess_tracks(p_own (3,), v_own (3,), p_tr, v_tr, sigma (K,), n
     ``assess_row(p_own, v_own, p_i (3,), v_i (3,), sigma, prm, out_row (8,))``
     is one row.
 
-Avoidance — ``avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, p_own (3,), v_own (3,), p_tr, v_tr,
-reserve (K,), n, hint_row, waypoints (W, 3), n_wp, prm (AVOID_PARAMS,), state_f (STATE_F,),
+Avoidance — ``avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own (3,), v_own (3,),
+p_tr, v_tr, reserve (K,), n, hint_row, waypoints (W, 3), n_wp, prm (AVOID_PARAMS,), state_f (STATE_F,),
 state_i (STATE_I,), out (OUT,))``
     One tick of the avoidance service: the command at ``stamp_ns``.
     ``own_stamp_ns`` is the own state's stamp (``stamp_ns`` on an ordinary
     tick, older on a shell's timer tick), ``data_stamp_ns`` the older of the
-    tracks' and the assessment's stamps; ``reserve`` are the assessed reserve
+    tracks' and the assessment's stamps, ``tracks_stamp_ns`` the tracks' (their
+    positions' time); ``reserve`` are the assessed reserve
     radii; ``hint_row`` the row of the track the state remembers as the
     threat (its side of passage is kept near head-on), -1 for none: the
     caller remembers the identity of the last ``O_CHOSEN`` row (the service
     by track id) and passes its row of this tick; ``waypoints`` the planned
     path (first ``n_wp`` rows, see :func:`route.planned_path`). A caller
     whose data are always fresh (every tick's tracks of that tick) passes
-    ``stamp_ns`` for all three stamps. ``state_f``/``state_i`` are read, then
+    ``stamp_ns`` for all four stamps. ``state_f``/``state_i`` are read, then
     overwritten with the state after the tick (start from
     :func:`initial_state`):
 
@@ -70,8 +71,9 @@ state_i (STATE_I,), out (OUT,))``
 The avoidance tick (the service's method, :mod:`services.avoidance.step`):
 
 1. the route's desired velocity ``v_d`` (carrot chasing, waypoint switching);
-2. fresh data (both ages at most ``stale_after_s``): every track resolved on
-   ``v_d`` with the single-cone law (``resolve_row``, side hint on
+2. fresh data (both ages at most ``stale_after_s``): the tracks flown on
+   their velocities to the own state's stamp when theirs is older, then
+   every track resolved on ``v_d`` with the single-cone law (``resolve_row``, side hint on
    ``hint_row``), reserves inflated by ``exit_margin`` (never beyond the
    current distance) while avoiding; the most urgent track flown (an
    emergency, nearest first, else the earliest reserve entry, ties to the
@@ -268,8 +270,19 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
 
 
 @njit(cache=True)
-def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, p_own, v_own, p_tr, v_tr, reserve, n, hint_row,
-               waypoints, n_wp, prm, state_f, state_i, out):
+def _at(p_tr, v_tr, n, lag_s):
+    """The first ``n`` track positions ``lag_s`` later on their velocities (constant velocity): the tracks
+    at the own state's time when they are older (live data arriving late); a plain copy at zero lag."""
+    p = np.empty((n, 3))
+    for k in range(n):
+        for j in range(3):
+            p[k, j] = p_tr[k, j] if lag_s == 0.0 else p_tr[k, j] + lag_s * v_tr[k, j]
+    return p
+
+
+@njit(cache=True)
+def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_own, p_tr, v_tr, reserve, n,
+               hint_row, waypoints, n_wp, prm, state_f, state_i, out):
     """One avoidance tick; arguments, state and outputs as in the module docstring."""
     px, py, pz = p_own[0], p_own[1], p_own[2]
     vx, vy, vz = v_own[0], v_own[1], v_own[2]
@@ -305,8 +318,9 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, p_own, v_own, p_tr, v_tr, 
     else:
         # 2. the resolution and the mode machine
         since = -1
-        res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n,
-                                                hint_row, mode, prm, state_f, np.empty(n))
+        res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz,
+                                                _at(p_tr, v_tr, n, (own_stamp_ns - tracks_stamp_ns) * 1e-9), v_tr,
+                                                reserve, n, hint_row, mode, prm, state_f, np.empty(n))
         new_mode = mode
         if chosen >= 0:
             new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID

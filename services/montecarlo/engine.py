@@ -228,7 +228,7 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
         decision.assess_tracks(p_o, v_o, p_tr, v_tr, sigma, k, assess_prm, assessed)
         for r in range(k):
             reserve[r] = assessed[r, decision.A_RESERVE]
-        decision.avoid_tick(stamp, stamp, stamp, p_o, v_o, p_tr, v_tr, reserve, k, hint_row, waypoints, n_wp,
+        decision.avoid_tick(stamp, stamp, stamp, stamp, p_o, v_o, p_tr, v_tr, reserve, k, hint_row, waypoints, n_wp,
                             avoid_prm, state_f, state_i, command)
         chosen = int(command[decision.O_CHOSEN])
         if chosen >= 0:

@@ -51,7 +51,14 @@ the only) velocity outside all of them. So the minimum over
    every other triggered cone; a point within the convergence tolerance
    ``1e-12 * scale`` (each component) of one an earlier seed of the pair
    reached is that point again and is dropped, as a candidate and as a
-   triple seed (most seeds of a pair converge to one of a few points);
+   triple seed (most seeds of a pair converge to one of a few points); a
+   curve seed whose Newton solve fails is replaced by the nearest point of
+   its branch of the curve within a grid step (golden-section search on the
+   azimuth, :func:`_curve_minimum`): where both cones touch one sphere about
+   ``v_d`` (``u_d`` on or near both axes) the constraint gradients are
+   parallel, the KKT system is singular and Newton cannot reach the point
+   (a common-apex seed likewise falls back to the foot of its shared
+   generator, bisected on the sign change: :func:`_common_generator`);
 4. each triple's vertices ``g_j = g_k = g_m = 0`` (Newton on the 3x3 system,
    seeded by the distinct pairwise points of its three pairs), kept if
    outside every other triggered cone;
@@ -126,6 +133,10 @@ _STEP_TOL = 1e-12
 _RES_TOL = 1e-9
 _MAX_ITER = 80
 _OUTSIDE_TOL = 1e-9
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_GOLDEN_STEPS = 80
+_BISECTIONS = 60
+"""Golden-section steps along the curve: a grid step of azimuth shrunk by 0.618^80, about 1e-17."""
 _GRID_COS = np.array([math.cos(2.0 * math.pi * i / _N_GRID) for i in range(_N_GRID)])
 _GRID_SIN = np.array([math.sin(2.0 * math.pi * i / _N_GRID) for i in range(_N_GRID)])
 """The sweep's azimuths, tabulated once (libm's values, as the compiled sweep computed them)."""
@@ -378,61 +389,159 @@ def _generator_qa(phi, cj, sj, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, c
 
 
 @njit(cache=True)
-def _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, first):
+def _curve_basis(v_d, apex, e, c, sin_a, j, k, special_tol):
+    """What :func:`_curve_point` needs of the pair (j, k), packed ``(19,)``: cone j's generator basis ``p``,
+    ``n`` (``phi`` 0 in the manoeuvre plane), cone k's axis, ``apex_j - apex_k``, cone j's axis, apex,
+    ``c_j``, ``sin(alpha_j)``, ``c_k^2``."""
+    ux, uy, uz = v_d[0] - apex[j, 0], v_d[1] - apex[j, 1], v_d[2] - apex[j, 2]
+    ex, ey, ez = e[j, 0], e[j, 1], e[j, 2]
+    px, py, pz = manoeuvre_plane(ux, uy, uz, ex, ey, ez, v_d[0], v_d[1], special_tol, 0.0, 0.0, 0.0)
+    out = np.empty(19)
+    out[0], out[1], out[2] = px, py, pz
+    out[3], out[4], out[5] = ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px
+    out[6], out[7], out[8] = e[k, 0], e[k, 1], e[k, 2]
+    out[9], out[10], out[11] = apex[j, 0] - apex[k, 0], apex[j, 1] - apex[k, 1], apex[j, 2] - apex[k, 2]
+    out[12], out[13], out[14] = ex, ey, ez
+    out[15], out[16], out[17] = apex[j, 0], apex[j, 1], apex[j, 2]
+    out[18] = c[k] * c[k]
+    return out
+
+
+@njit(cache=True)
+def _curve_point(v_d, basis, c_j, sin_j, cp, sp, b, out):
+    """The ``b``-th (0, 1) point of the intersection curve of cones j and k on cone j's generator at azimuth
+    (``cos``, ``sin``) = (``cp``, ``sp``) into ``out``; its squared distance to ``v_d`` (INF: none).
+
+    On the generator ``v = apex_j + s t``, cone k's quadric ``(e_k.u)^2 = c_k^2
+    |u|^2`` is a quadratic in ``s``; its roots with ``s > 0`` on cone k's
+    forward nappe (``e_k . u_k >= 0``), in increasing ``s``.
+    """
+    px, py, pz, nx, ny, nz = basis[0], basis[1], basis[2], basis[3], basis[4], basis[5]
+    fx, fy, fz, wx, wy, wz = basis[6], basis[7], basis[8], basis[9], basis[10], basis[11]
+    ex, ey, ez, ck2 = basis[12], basis[13], basis[14], basis[18]
+    ew = fx * wx + fy * wy + fz * wz
+    ww = wx * wx + wy * wy + wz * wz
+    tx = c_j * ex + sin_j * (cp * px + sp * nx)
+    ty = c_j * ey + sin_j * (cp * py + sp * ny)
+    tz = c_j * ez + sin_j * (cp * pz + sp * nz)
+    et = fx * tx + fy * ty + fz * tz
+    qa = et * et - ck2
+    qb = ew * et - ck2 * (wx * tx + wy * ty + wz * tz)
+    qc = ew * ew - ck2 * ww
+    r1, r2 = INF, INF
+    if abs(qa) <= 1e-14:
+        if qb != 0.0:
+            r1 = -qc / (2.0 * qb)
+    else:
+        disc = qb * qb - qa * qc
+        if disc >= 0.0:
+            sq = np.sqrt(disc)
+            q = -(qb + sq) if qb >= 0.0 else -(qb - sq)
+            r1 = q / qa
+            r2 = qc / q if q != 0.0 else INF
+            if r2 < r1:
+                r1, r2 = r2, r1
+    found = 0
+    for sroot in (r1, r2):
+        if not (0.0 < sroot < INF) or ew + sroot * et < 0.0:
+            continue
+        if found == b:
+            vx, vy, vz = basis[15] + sroot * tx, basis[16] + sroot * ty, basis[17] + sroot * tz
+            out[0], out[1], out[2] = vx, vy, vz
+            return (vx - v_d[0]) ** 2 + (vy - v_d[1]) ** 2 + (vz - v_d[2]) ** 2
+        found += 1
+    return INF
+
+
+@njit(cache=True)
+def _curve_minimum(v_d, basis, c_j, sin_j, phi, b, out):
+    """The nearest point to ``v_d`` of branch ``b`` of the intersection curve within a grid step of azimuth
+    ``phi`` (golden-section search) into ``out``; False if the branch has no point there.
+
+    The fallback of a curve seed whose Newton solve fails: at a pair point where
+    both cones touch one sphere about ``v_d`` (``u_d`` on or near both axes)
+    the constraint gradients are parallel and the KKT system singular, but
+    the distance along the curve is still a smooth function of the azimuth.
+    """
+    step = 2.0 * np.pi / _N_GRID
+    lo, hi = phi - step, phi + step
+    x1, x2 = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
+    f1 = _curve_point(v_d, basis, c_j, sin_j, np.cos(x1), np.sin(x1), b, out)
+    f2 = _curve_point(v_d, basis, c_j, sin_j, np.cos(x2), np.sin(x2), b, out)
+    for _ in range(_GOLDEN_STEPS):
+        if f1 <= f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - _GOLDEN * (hi - lo)
+            f1 = _curve_point(v_d, basis, c_j, sin_j, np.cos(x1), np.sin(x1), b, out)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + _GOLDEN * (hi - lo)
+            f2 = _curve_point(v_d, basis, c_j, sin_j, np.cos(x2), np.sin(x2), b, out)
+    x = x1 if f1 <= f2 else x2
+    return _curve_point(v_d, basis, c_j, sin_j, np.cos(x), np.sin(x), b, out) < INF
+
+
+@njit(cache=True)
+def _common_generator(v_d, basis, c_j, sin_j, phi0, out):
+    """The point nearest ``v_d`` on the generator shared by two cones of one apex whose ``qa`` changes sign
+    between ``phi0`` and the next grid azimuth (bisected to the last bit) into ``out``; False if none.
+
+    The fallback of a common-apex seed whose Newton solve fails: two cones of
+    one apex that nearly coincide have nearly parallel normals everywhere,
+    and the KKT system is singular.
+    """
+    px, py, pz, nx, ny, nz = basis[0], basis[1], basis[2], basis[3], basis[4], basis[5]
+    fx, fy, fz, ex, ey, ez, ck2 = basis[6], basis[7], basis[8], basis[12], basis[13], basis[14], basis[18]
+    lo, hi = phi0, phi0 + 2.0 * np.pi / _N_GRID
+    q_lo = _generator_qa(lo, c_j, sin_j, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
+    q_hi = _generator_qa(hi, c_j, sin_j, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
+    if q_lo != 0.0 and not q_lo * q_hi < 0.0:
+        return False
+    for _ in range(_BISECTIONS if q_lo != 0.0 else 0):
+        mid = 0.5 * (lo + hi)
+        q_mid = _generator_qa(mid, c_j, sin_j, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
+        if q_mid == 0.0:
+            lo = mid
+            break
+        if (q_mid < 0.0) == (q_lo < 0.0):
+            lo, q_lo = mid, q_mid
+        else:
+            hi = mid
+    cp, sp = np.cos(lo), np.sin(lo)
+    tx, ty, tz = c_j * ex + sin_j * (cp * px + sp * nx), c_j * ey + sin_j * (cp * py + sp * ny), \
+        c_j * ez + sin_j * (cp * pz + sp * nz)
+    s = (v_d[0] - basis[15]) * tx + (v_d[1] - basis[16]) * ty + (v_d[2] - basis[17]) * tz
+    if s <= 0.0 or fx * tx + fy * ty + fz * tz < 0.0:
+        return False
+    out[0], out[1], out[2] = basis[15] + s * tx, basis[16] + s * ty, basis[17] + s * tz
+    return True
+
+
+@njit(cache=True)
+def _curve_seeds(v_d, apex, e, c, sin_a, j, k, basis, seeds, first, phis, branches):
     """Seeds at the local minima of ``|v - v_d|`` along the intersection curve of cones j and k.
 
     The curve is swept by the generators of cone j, ``v = apex_j + s t(phi)``
     at ``_N_GRID`` azimuths ``phi``; on each, cone k's quadric
     ``(e_k.u)^2 = c_k^2 |u|^2`` is a quadratic in ``s`` (roots with ``s > 0``
     on cone k's forward nappe). Grid minima of each root branch (a branch
-    end counts) become seeds, nearest first, at most ``_N_GRID_SEEDS``.
+    end counts) become seeds, nearest first, at most ``_N_GRID_SEEDS``, each
+    with its azimuth and branch in ``phis``, ``branches`` (-2: a generator of
+    a common apex, whose sign change of ``qa`` starts at that azimuth).
     Returns the number of seeds written from ``seeds[first]`` on.
     """
     ux, uy, uz = v_d[0] - apex[j, 0], v_d[1] - apex[j, 1], v_d[2] - apex[j, 2]
     ex, ey, ez = e[j, 0], e[j, 1], e[j, 2]
-    px, py, pz = manoeuvre_plane(ux, uy, uz, ex, ey, ez, v_d[0], v_d[1], special_tol, 0.0, 0.0, 0.0)
-    nx, ny, nz = ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px
-    wx, wy, wz = apex[j, 0] - apex[k, 0], apex[j, 1] - apex[k, 1], apex[j, 2] - apex[k, 2]
+    px, py, pz, nx, ny, nz = basis[0], basis[1], basis[2], basis[3], basis[4], basis[5]
     fx, fy, fz = e[k, 0], e[k, 1], e[k, 2]
     ck2 = c[k] * c[k]
-    ew = fx * wx + fy * wy + fz * wz
-    ww = wx * wx + wy * wy + wz * wz
+    ww = basis[9] * basis[9] + basis[10] * basis[10] + basis[11] * basis[11]
     pts = np.empty((_N_GRID, 2, 3))
     pts_extra = np.empty((_N_GRID, 3))
     d2 = np.full((_N_GRID, 2), INF)
     for i in range(_N_GRID):
-        cp, sp = _GRID_COS[i], _GRID_SIN[i]
-        tx = c[j] * ex + sin_a[j] * (cp * px + sp * nx)
-        ty = c[j] * ey + sin_a[j] * (cp * py + sp * ny)
-        tz = c[j] * ez + sin_a[j] * (cp * pz + sp * nz)
-        et = fx * tx + fy * ty + fz * tz
-        qa = et * et - ck2
-        qb = ew * et - ck2 * (wx * tx + wy * ty + wz * tz)
-        qc = ew * ew - ck2 * ww
-        r1, r2 = INF, INF
-        if abs(qa) <= 1e-14:
-            if qb != 0.0:
-                r1 = -qc / (2.0 * qb)
-        else:
-            disc = qb * qb - qa * qc
-            if disc >= 0.0:
-                sq = np.sqrt(disc)
-                q = -(qb + sq) if qb >= 0.0 else -(qb - sq)
-                r1 = q / qa
-                r2 = qc / q if q != 0.0 else INF
-                if r2 < r1:
-                    r1, r2 = r2, r1
-        b = 0
-        for sroot in (r1, r2):
-            if not (0.0 < sroot < INF):
-                continue
-            # Forward nappe of cone k: e_k . u_k >= 0.
-            if ew + sroot * et < 0.0:
-                continue
-            vx, vy, vz = apex[j, 0] + sroot * tx, apex[j, 1] + sroot * ty, apex[j, 2] + sroot * tz
-            pts[i, b, 0], pts[i, b, 1], pts[i, b, 2] = vx, vy, vz
-            d2[i, b] = (vx - v_d[0]) ** 2 + (vy - v_d[1]) ** 2 + (vz - v_d[2]) ** 2
-            b += 1
+        for b in range(2):
+            d2[i, b] = _curve_point(v_d, basis, c[j], sin_a[j], _GRID_COS[i], _GRID_SIN[i], b, pts[i, b])
     cand_i = np.empty(3 * _N_GRID, np.int64)
     cand_d = np.empty(3 * _N_GRID)
     m = 0
@@ -478,11 +587,13 @@ def _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, first):
         code = cand_i[best]
         if code >= 2 * _N_GRID:
             seeds[first + written] = pts_extra[code - 2 * _N_GRID]
+            phis[first + written], branches[first + written] = 2.0 * np.pi * (code - 2 * _N_GRID) / _N_GRID, -2
         else:
             i, b = code // 2, code % 2
             seeds[first + written, 0] = pts[i, b, 0]
             seeds[first + written, 1] = pts[i, b, 1]
             seeds[first + written, 2] = pts[i, b, 2]
+            phis[first + written], branches[first + written] = 2.0 * np.pi * i / _N_GRID, b
         written += 1
         cand_d[best] = INF
     return written
@@ -541,10 +652,15 @@ def _pair_points(v_d, apex, e, c, sin_a, j, k, special_tol, scale, work, seeds, 
     _tangent_seed(v_d, apex[j], e[j, 0], e[j, 1], e[j, 2], c[j], sin_a[j], -1.0, special_tol, seeds[2])
     _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], 1.0, special_tol, seeds[3])
     _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], -1.0, special_tol, seeds[4])
-    n_seeds = _N_FIXED + _curve_seeds(v_d, apex, e, c, sin_a, j, k, special_tol, seeds, _N_FIXED)
+    basis = _curve_basis(v_d, apex, e, c, sin_a, j, k, special_tol)
+    phis, branches = np.empty(_N_SEEDS), np.full(_N_SEEDS, -1, np.int64)
+    n_seeds = _N_FIXED + _curve_seeds(v_d, apex, e, c, sin_a, j, k, basis, seeds, _N_FIXED, phis, branches)
     for s in range(_N_SEEDS):
-        ok[s] = (s < n_seeds and _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, work, pts[s])
-                 and not _found(pts, ok, s, _STEP_TOL * scale))
+        ok[s] = s < n_seeds and (
+            _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, work, pts[s])
+            or branches[s] >= 0 and _curve_minimum(v_d, basis, c[j], sin_a[j], phis[s], branches[s], pts[s])
+            or branches[s] == -2 and _common_generator(v_d, basis, c[j], sin_a[j], phis[s], pts[s])
+        ) and not _found(pts, ok, s, _STEP_TOL * scale)
 
 
 @njit(cache=True)

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from services.kernels import multi
@@ -92,6 +92,15 @@ intruder = st.tuples(st.tuples(speed, speed, speed), st.floats(5, 120), st.tuple
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(coord, coord, coord), st.tuples(speed, speed, speed), st.lists(intruder, min_size=2, max_size=3),
        st.integers(0, 2**31))
+# Two intruders on the relative path at one range: both cones' nearest points are (nearly) circles on one sphere,
+# and the pair's KKT system is singular where they cross (the apex, 38.07 m/s away, won before the curve search).
+@example((0.0, 0.0, 0.0), (25.0, 17.0, 0.0), [((0.0, 0.0, 0.0), 5.0, (0.0, 0.0, 0.0), 0.0, 20.0),
+                                              ((0.0, -44.0, 0.0), 8.0, (0.0, 0.0, 0.0), 0.0, 267.0),
+                                              ((49.0, 5.0, 27.0), 8.0, (0.0, 0.0, 1.0), 1e-6, 267.0)], 0)
+# Three cones of one apex, two identical and one turned by 1e-8 rad: nearly parallel normals everywhere.
+@example((0.0, 0.0, 0.0), (0.0, 3.0, 1.0), [((1.0, 0.0, 0.0), 16.0, (0.0, 0.0, 0.0), 0.0, 20.0),
+                                            ((1.0, 0.0, 0.0), 16.0, (0.0, 0.0, 0.0), 0.0, 20.0),
+                                            ((1.0, 0.0, 0.0), 16.0, (0.0, -410.0, -3.0), 1e-9, 20.0)], 0)
 def test_outside_every_cone_and_no_worse_than_any_feasible_sample(p_o, v_d, intruders, seed):
     p_o, v_d = np.array(p_o), np.array(v_d)
     # Each intruder near the own relative path (r = u t + offset) so most cones are triggered.

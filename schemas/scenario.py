@@ -191,8 +191,10 @@ class ReserveDesign(Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     ] = 2.0
     response_s: Annotated[float, Meta(ge=0, description="Response time t_r, s.")] = 5.0
     k_sigma: Annotated[
-        float, Meta(ge=0, description="Multiplier k of the track position sigma.")
-    ] = 3.0
+        float, Meta(ge=0, description=(
+            "Multiplier k of the track position sigma (the root of the position covariance's trace: "
+            "k = 2 holds 99.3 % of an isotropic 3-D Gaussian error, 95.4 % when one axis dominates)."))
+    ] = 2.0
     extra_m: Annotated[float, Meta(ge=0, description="Fixed extra margin, m.")] = 0.0
 
 

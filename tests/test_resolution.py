@@ -125,7 +125,8 @@ def test_no_admissible_speed_on_either_tangent_escapes():
 def test_reserve_design():
     assert reserve_radius(150.0) == pytest.approx(150 + 0.5 * 2.0 * 25.0)
     assert reserve_radius(150.0, 3.0, 2.0, sigma_m=10.0, k_sigma=2.0, extra_m=1.0) == pytest.approx(150 + 6 + 20 + 1)
-    np.testing.assert_allclose(reserve_radius(np.array([100.0, 200.0]), 0.0, 0.0, np.array([1.0, 2.0])), [103, 206])
+    sigma = np.array([1.0, 2.0])  # k_sigma 2 by default
+    np.testing.assert_allclose(reserve_radius(np.array([100.0, 200.0]), 0.0, 0.0, sigma), [102, 204])
 
 
 def cone_distance(v, p_o, p_i, v_i):

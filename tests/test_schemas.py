@@ -423,7 +423,7 @@ def test_paper_scenario_decodes():
     assert not sc.vehicles[1].equipped and sc.vehicles[1].route == []
     assert sc.limits == VehicleLimits()
     assert sc.limits.speed_min_mps == 20.0 and sc.limits.roll_max_deg == 30.0
-    assert sc.reserve == ReserveDesign() and sc.reserve.k_sigma == 3.0
+    assert sc.reserve == ReserveDesign() and sc.reserve.k_sigma == 2.0
     assert sc.guidance == GuidanceConfig() and sc.guidance.hold_s == 2.0
 
 

@@ -72,7 +72,7 @@ def test_threat_levels():
 
 def test_reserve_inflated_by_track_uncertainty():
     out = assess(state([0, 0, 1000], [40, 0, 0]), tracks(([4000, 0, 1000], [-40, 0, 0]), sigma_m=20.0))
-    assert out.assessments[0].reserve_m == pytest.approx(175.0 + 3 * 20.0)
+    assert out.assessments[0].reserve_m == pytest.approx(175.0 + 2 * 20.0)  # k_sigma 2 by default
 
 
 def run_avoidance(st, own, trk):

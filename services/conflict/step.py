@@ -17,23 +17,26 @@ import msgspec
 import numpy as np
 from msgspec import UNSET
 
-from schemas import Assessment, ConflictAssessment, Cylinder, Header, Scenario, Tracks, VehicleState
+from schemas import Assessment, ConflictAssessment, Cylinder, Header, ReserveDesign, Scenario, Tracks, VehicleState
 from services.kernels.decision import (
     A_CONFLICT, A_D_CPA, A_RANGE, A_RESERVE, A_T_CPA, A_T_IN, A_T_OUT, A_THREAT, ASSESS_COLUMNS, assess_params,
     assess_tracks,
 )
 
 
+_RESERVE = ReserveDesign()
+
+
 class ConflictConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
-    """Separation standard and reserve design, in SI units."""
+    """Separation standard and reserve design, in SI units (the reserve's defaults are the scenario's)."""
 
     separation_m: float
     lookahead_s: float
     half_height_m: float = math.inf
-    intruder_accel_mps2: float = 2.0
-    response_s: float = 5.0
-    k_sigma: float = 3.0
-    extra_m: float = 0.0
+    intruder_accel_mps2: float = _RESERVE.intruder_accel_mps2
+    response_s: float = _RESERVE.response_s
+    k_sigma: float = _RESERVE.k_sigma
+    extra_m: float = _RESERVE.extra_m
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "ConflictConfig":

@@ -308,7 +308,7 @@ def _reserve_loop(prm, out):
 
 
 def reserve_radius(separation_m, intruder_accel_mps2=2.0, response_s=5.0, sigma_m=0.0,
-                   k_sigma=3.0, extra_m=0.0):
+                   k_sigma=2.0, extra_m=0.0):
     """:func:`reserve_radius_row` on scalars or ``(N,)`` arrays (an array of their common length).
 
     All scalars give a numpy scalar.

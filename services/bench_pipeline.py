@@ -212,6 +212,7 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
     bus = None
     try:
         endpoint = start_router(log_dir, children)
+        router = list(children)
         bus = ZenohBus(peer_config(endpoint))
         pipeline = _Pipeline(endpoint, SCENARIO, bus, log_dir)
         _, truths = make_core("sim", load_scenario(SCENARIO)).start(None)
@@ -225,7 +226,7 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
         warm = len(pipeline.timed.latency_us)
         floor_us: list[float] = []
         pipe_s = floor_s = 0.0
-        pipe_cpu, floor_cpu = _CpuMeter(children), _CpuMeter(children)
+        pipe_cpu, floor_cpu = _CpuMeter(router + pipeline.children), _CpuMeter(router + relays.children)
         for _ in range(blocks):
             pipe_s += pipe_cpu.timed(lambda: pipeline.run_block(per_block))
             floor_s += floor_cpu.timed(lambda: relays.run_block(per_block, floor_us))
@@ -250,12 +251,7 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
         "lockstep_at_least_half_floor": result["lockstep_vs_floor_rate"] >= 0.5,
     }
     ticks_run = per_block * blocks
-    result["cpu_us_per_tick"] = {
-        "pipeline": {name: us for name, us in pipe_cpu.per_tick_us(ticks_run).items()
-                     if not name.startswith("relay-")},
-        "floor": {name: us for name, us in floor_cpu.per_tick_us(ticks_run).items()
-                  if name.startswith("relay-") or name in ("router", "driver")},
-    }
+    result["cpu_us_per_tick"] = {"pipeline": pipe_cpu.per_tick_us(ticks_run), "floor": floor_cpu.per_tick_us(ticks_run)}
     result["step_p50_us"] = step_p50_us
     result["ticks"] = ticks_run
     return result

@@ -292,27 +292,9 @@ def test_a_timer_tick_commands_the_contingency_once_the_own_state_is_stale():
         avoidance.step(back, *fresh_inputs(11 * DT_NS), AVOID)  # an own state older than the last one is
 
 
-LIVE = load_scenario("""
-name = "live"
-duration_s = 60.0
-dt_s = 0.1
-[separation]
-minimum_m = 150.0
-lookahead_s = 60.0
-[guidance]
-stale_after_s = 0.5
-contingency_hold_s = 1.0
-[[vehicles]]
-id = "own"
-equipped = true
-position = [0.0, 0.0, 1000.0]
-velocity = [40.0, 0.0, 0.0]
-route = [[8000.0, 0.0, 1000.0]]
-[[vehicles]]
-id = "intruder"
-position = [4000.0, 30.0, 1010.0]
-velocity = [-40.0, 0.0, 0.0]
-""")
+LIVE = msgspec.structs.replace(SCENARIO, name="live", duration_s=60.0, vehicles=[
+    SCENARIO.vehicles[0], msgspec.structs.replace(SCENARIO.vehicles[1], position=[4000.0, 30.0, 1010.0])])
+
 
 
 def test_live_nodes_turn_lost_tracks_into_the_contingency_alert_and_back():

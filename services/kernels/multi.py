@@ -380,12 +380,31 @@ def _tangent_seed(v_d, apex, ex, ey, ez, c, sin_a, side, special_tol, out):
 
 
 @njit(cache=True, inline="always")
-def _generator_qa(phi, cj, sj, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2):
+def _generator(basis, c_j, sin_j, cp, sp):
+    """Cone j's generator ``t = c_j e_j + sin(alpha_j) (cos(phi) p + sin(phi) n)`` (``basis``: :func:`_curve_basis`)."""
+    return (c_j * basis[12] + sin_j * (cp * basis[0] + sp * basis[3]),
+            c_j * basis[13] + sin_j * (cp * basis[1] + sp * basis[4]),
+            c_j * basis[14] + sin_j * (cp * basis[2] + sp * basis[5]))
+
+
+@njit(cache=True, inline="always")
+def _generator_foot(v_d, basis, c_j, sin_j, phi, out):
+    """The point of cone j's generator at ``phi`` nearest ``v_d`` into ``out``, when it is ahead of the apex
+    and the generator points into cone k's forward nappe; False otherwise."""
+    tx, ty, tz = _generator(basis, c_j, sin_j, np.cos(phi), np.sin(phi))
+    s = (v_d[0] - basis[15]) * tx + (v_d[1] - basis[16]) * ty + (v_d[2] - basis[17]) * tz
+    if s <= 0.0 or basis[6] * tx + basis[7] * ty + basis[8] * tz < 0.0:
+        return False
+    out[0], out[1], out[2] = basis[15] + s * tx, basis[16] + s * ty, basis[17] + s * tz
+    return True
+
+
+@njit(cache=True, inline="always")
+def _generator_qa(basis, c_j, sin_j, phi):
     """``(e_k . t)^2 - c_k^2`` for cone j's generator ``t(phi)``: zero where it lies on cone k's axis cone."""
-    cp, sp = np.cos(phi), np.sin(phi)
-    et = (fx * (cj * ex + sj * (cp * px + sp * nx)) + fy * (cj * ey + sj * (cp * py + sp * ny))
-          + fz * (cj * ez + sj * (cp * pz + sp * nz)))
-    return et * et - ck2
+    tx, ty, tz = _generator(basis, c_j, sin_j, np.cos(phi), np.sin(phi))
+    et = basis[6] * tx + basis[7] * ty + basis[8] * tz
+    return et * et - basis[18]
 
 
 @njit(cache=True)
@@ -416,14 +435,11 @@ def _curve_point(v_d, basis, c_j, sin_j, cp, sp, b, out):
     |u|^2`` is a quadratic in ``s``; its roots with ``s > 0`` on cone k's
     forward nappe (``e_k . u_k >= 0``), in increasing ``s``.
     """
-    px, py, pz, nx, ny, nz = basis[0], basis[1], basis[2], basis[3], basis[4], basis[5]
     fx, fy, fz, wx, wy, wz = basis[6], basis[7], basis[8], basis[9], basis[10], basis[11]
-    ex, ey, ez, ck2 = basis[12], basis[13], basis[14], basis[18]
+    ck2 = basis[18]
     ew = fx * wx + fy * wy + fz * wz
     ww = wx * wx + wy * wy + wz * wz
-    tx = c_j * ex + sin_j * (cp * px + sp * nx)
-    ty = c_j * ey + sin_j * (cp * py + sp * ny)
-    tz = c_j * ez + sin_j * (cp * pz + sp * nz)
+    tx, ty, tz = _generator(basis, c_j, sin_j, cp, sp)
     et = fx * tx + fy * ty + fz * tz
     qa = et * et - ck2
     qb = ew * et - ck2 * (wx * tx + wy * ty + wz * tz)
@@ -490,16 +506,13 @@ def _common_generator(v_d, basis, c_j, sin_j, phi0, out):
     one apex that nearly coincide have nearly parallel normals everywhere,
     and the KKT system is singular.
     """
-    px, py, pz, nx, ny, nz = basis[0], basis[1], basis[2], basis[3], basis[4], basis[5]
-    fx, fy, fz, ex, ey, ez, ck2 = basis[6], basis[7], basis[8], basis[12], basis[13], basis[14], basis[18]
     lo, hi = phi0, phi0 + 2.0 * np.pi / _N_GRID
-    q_lo = _generator_qa(lo, c_j, sin_j, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
-    q_hi = _generator_qa(hi, c_j, sin_j, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
+    q_lo, q_hi = _generator_qa(basis, c_j, sin_j, lo), _generator_qa(basis, c_j, sin_j, hi)
     if q_lo != 0.0 and not q_lo * q_hi < 0.0:
         return False
     for _ in range(_BISECTIONS if q_lo != 0.0 else 0):
         mid = 0.5 * (lo + hi)
-        q_mid = _generator_qa(mid, c_j, sin_j, ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
+        q_mid = _generator_qa(basis, c_j, sin_j, mid)
         if q_mid == 0.0:
             lo = mid
             break
@@ -507,19 +520,12 @@ def _common_generator(v_d, basis, c_j, sin_j, phi0, out):
             lo, q_lo = mid, q_mid
         else:
             hi = mid
-    cp, sp = np.cos(lo), np.sin(lo)
-    tx, ty, tz = c_j * ex + sin_j * (cp * px + sp * nx), c_j * ey + sin_j * (cp * py + sp * ny), \
-        c_j * ez + sin_j * (cp * pz + sp * nz)
-    s = (v_d[0] - basis[15]) * tx + (v_d[1] - basis[16]) * ty + (v_d[2] - basis[17]) * tz
-    if s <= 0.0 or fx * tx + fy * ty + fz * tz < 0.0:
-        return False
-    out[0], out[1], out[2] = basis[15] + s * tx, basis[16] + s * ty, basis[17] + s * tz
-    return True
+    return _generator_foot(v_d, basis, c_j, sin_j, lo, out)
 
 
 @njit(cache=True)
-def _curve_seeds(v_d, apex, e, c, sin_a, j, k, basis, seeds, first, phis, branches):
-    """Seeds at the local minima of ``|v - v_d|`` along the intersection curve of cones j and k.
+def _curve_seeds(v_d, apex, c, sin_a, j, basis, seeds, first, phis, branches):
+    """Seeds at the local minima of ``|v - v_d|`` along the intersection curve of cones j and k (``basis``).
 
     The curve is swept by the generators of cone j, ``v = apex_j + s t(phi)``
     at ``_N_GRID`` azimuths ``phi``; on each, cone k's quadric
@@ -531,10 +537,6 @@ def _curve_seeds(v_d, apex, e, c, sin_a, j, k, basis, seeds, first, phis, branch
     Returns the number of seeds written from ``seeds[first]`` on.
     """
     ux, uy, uz = v_d[0] - apex[j, 0], v_d[1] - apex[j, 1], v_d[2] - apex[j, 2]
-    ex, ey, ez = e[j, 0], e[j, 1], e[j, 2]
-    px, py, pz, nx, ny, nz = basis[0], basis[1], basis[2], basis[3], basis[4], basis[5]
-    fx, fy, fz = e[k, 0], e[k, 1], e[k, 2]
-    ck2 = c[k] * c[k]
     ww = basis[9] * basis[9] + basis[10] * basis[10] + basis[11] * basis[11]
     pts = np.empty((_N_GRID, 2, 3))
     pts_extra = np.empty((_N_GRID, 3))
@@ -550,21 +552,13 @@ def _curve_seeds(v_d, apex, e, c, sin_a, j, k, basis, seeds, first, phis, branch
         # cone j lying on cone k, where qa(phi) changes sign; seed at the point of each nearest v_d.
         for i in range(_N_GRID):
             phi0 = 2.0 * np.pi * i / _N_GRID
-            qa0 = _generator_qa(phi0, c[j], sin_a[j], ex, ey, ez, px, py, pz, nx, ny, nz, fx, fy, fz, ck2)
-            qa1 = _generator_qa(phi0 + 2.0 * np.pi / _N_GRID, c[j], sin_a[j], ex, ey, ez, px, py, pz,
-                                nx, ny, nz, fx, fy, fz, ck2)
+            qa0 = _generator_qa(basis, c[j], sin_a[j], phi0)
+            qa1 = _generator_qa(basis, c[j], sin_a[j], phi0 + 2.0 * np.pi / _N_GRID)
             if not (qa0 == 0.0 or qa0 * qa1 < 0.0):
                 continue
             phi = phi0 + (2.0 * np.pi / _N_GRID) * qa0 / (qa0 - qa1) if qa0 != 0.0 else phi0
-            cp, sp = np.cos(phi), np.sin(phi)
-            tx = c[j] * ex + sin_a[j] * (cp * px + sp * nx)
-            ty = c[j] * ey + sin_a[j] * (cp * py + sp * ny)
-            tz = c[j] * ez + sin_a[j] * (cp * pz + sp * nz)
-            sr = ux * tx + uy * ty + uz * tz
-            if sr <= 0.0 or fx * tx + fy * ty + fz * tz < 0.0:
+            if not _generator_foot(v_d, basis, c[j], sin_a[j], phi, pts_extra[i]):
                 continue
-            pts_extra[i, 0], pts_extra[i, 1], pts_extra[i, 2] = (apex[j, 0] + sr * tx, apex[j, 1] + sr * ty,
-                                                                 apex[j, 2] + sr * tz)
             cand_i[m] = 2 * _N_GRID + i
             cand_d[m] = ((pts_extra[i, 0] - v_d[0]) ** 2 + (pts_extra[i, 1] - v_d[1]) ** 2
                          + (pts_extra[i, 2] - v_d[2]) ** 2)
@@ -654,7 +648,7 @@ def _pair_points(v_d, apex, e, c, sin_a, j, k, special_tol, scale, work, seeds, 
     _tangent_seed(v_d, apex[k], e[k, 0], e[k, 1], e[k, 2], c[k], sin_a[k], -1.0, special_tol, seeds[4])
     basis = _curve_basis(v_d, apex, e, c, sin_a, j, k, special_tol)
     phis, branches = np.empty(_N_SEEDS), np.full(_N_SEEDS, -1, np.int64)
-    n_seeds = _N_FIXED + _curve_seeds(v_d, apex, e, c, sin_a, j, k, basis, seeds, _N_FIXED, phis, branches)
+    n_seeds = _N_FIXED + _curve_seeds(v_d, apex, c, sin_a, j, basis, seeds, _N_FIXED, phis, branches)
     for s in range(_N_SEEDS):
         ok[s] = s < n_seeds and (
             _pair_point(v_d, apex, e, c, j, k, seeds[s], scale, work, pts[s])

@@ -42,6 +42,7 @@ import numpy as np
 
 from services.kernels.geometry import detect
 from services.kernels.resolution import detect_and_resolve
+from services.provenance import blas, cpu_model
 
 __all__ = ["TARGETS", "bench_core", "make_mix", "numpy_detect"]
 
@@ -117,17 +118,6 @@ def _best_seconds(fn: Callable[[], object], repeats: int, min_repeat_s: float) -
     return best
 
 
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def machine() -> dict:
     """The CPU and software the figures were measured on."""
     try:
@@ -135,12 +125,13 @@ def machine() -> dict:
     except (AttributeError, OSError):
         usable = os.cpu_count() or 1
     return {
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cores": os.cpu_count() or 1,
         "usable_cores": usable,
         "python": platform.python_version(),
         "numpy": np.__version__,
         "numba": numba.__version__,
+        "blas": blas(),
     }
 
 

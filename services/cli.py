@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -135,8 +136,12 @@ def cmd_service(args) -> int:
     wait_for = set(instances(scenario)) - {("sim", WORLD)} if args.name == "sim" else set()
     if args.name == "sim" and args.wait_recorder:
         wait_for.add(("recorder", WORLD))
+    from services.provenance import package_versions, scenario_digest
+
+    banner = (f"uav-aca {package_versions()['uav-aca']}, scenario {scenario.name!r} "
+              f"(sha256 {scenario_digest(scenario)}), pid {os.getpid()}")
     return serve(core, ZenohBus(_zenoh_config(args)), args.namespace, wait_for=wait_for,
-                 realtime=args.realtime, dt_ns=round(scenario.dt_s * 1e9), stop=stop)
+                 realtime=args.realtime, dt_ns=round(scenario.dt_s * 1e9), stop=stop, banner=banner)
 
 
 def cmd_router(args) -> int:
@@ -260,31 +265,35 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    """Rerun a recording's services from a stage and compare every output, byte for byte."""
+    """Rerun a recording's services from a stage and classify every output: identical, within ulps, diverged."""
     from services.replay import ReplayError, replay
 
     overrides = [o for item in args.config or [] for o in item.split(",") if o]
     try:
         report = replay(args.file, stage=args.stage, overrides=overrides, in_process=args.in_process,
-                        record=args.record)
+                        record=args.record, bound_ulp=0.0 if args.strict else args.ulp)
     except ReplayError as exc:
         print(f"aca replay: {exc}", file=sys.stderr)
         return 2
     result = report.to_dict()
-    print(f"compared {result['compared']} output messages: {result['identical']} identical"
+    differs = result["platform_differs"]
+    print("platform: " + (f"not the recording's ({', '.join(differs)} differ)" if differs
+                          else "the recording's (every output must be identical)"))
+    print(f"compared {result['compared']} output messages: {result['identical']} identical, "
+          f"{result['within']} equal within {report.bound_ulp:g} ulp (largest {result['max_ulp']:.3g} ulp), "
+          f"{result['diverged']} diverged"
           + (f", {result['missing']} not reproduced" if result["missing"] else "")
           + (f", {result['not_recorded']} beyond the recording" if result["not_recorded"] else ""))
-    d = result["first_divergence"]
-    if d:
-        print(f"first divergence: {d['topic']} of {d['vehicle']} at t = {d['stamp_ns'] * 1e-9:.2f} s "
-              f"(stamp {d['stamp_ns']}, seq {d.get('seq')}): {d['field']}")
-    else:
-        print("replay identical to the recording")
+    for kind, first in result["first"].items():
+        detail = first.get("field") or f"{first['max_ulp']:.3g} ulp"
+        print(f"first {kind}: {first['topic']} of {first['vehicle']} at t = {first['stamp_ns'] * 1e-9:.2f} s "
+              f"(stamp {first['stamp_ns']}, seq {first.get('seq')}): {detail}")
+    print(f"replay {report.result()} to the recording")
     if args.json:
         print(json.dumps(result))
     if overrides:
         return 0  # a divergence was asked for: it is the result
-    return 0 if report.identical_run else 1
+    return 0 if report.equivalent_run else 1
 
 
 def cmd_bench(args) -> int:
@@ -337,6 +346,8 @@ def cmd_montecarlo(args) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
+    from services.provenance import ULP_BOUND
+
     p = argparse.ArgumentParser(prog="aca", description="UAV detect-and-avoid against non-cooperative intruders.")
     sub = p.add_subparsers(dest="verb", required=True)
 
@@ -440,6 +451,9 @@ def parser() -> argparse.ArgumentParser:
                    help="scenario overrides, e.g. reserve.extra_m=50 (comma-separated or repeated)")
     s.add_argument("--in-process", action="store_true", help="run the services on the memory bus")
     s.add_argument("--record", metavar="OUT.mcap", help="record the replay")
+    s.add_argument("--ulp", type=float, default=ULP_BOUND,
+                   help=f"float tolerance in ulps for 'equal within' (default {ULP_BOUND:g})")
+    s.add_argument("--strict", action="store_true", help="identical bytes only (--ulp 0)")
     s.add_argument("--json", action="store_true", help="also print the report as JSON")
     s.set_defaults(func=cmd_replay)
 

@@ -34,11 +34,12 @@ from typing import Callable
 
 import msgspec
 
-from schemas import Header, SupervisorEvent, key, load_scenario
-from services.graph import WORLD, instances
+from schemas import Header, Health, SupervisorEvent, key, load_scenario, split_key, wildcard
+from services.graph import PIPELINE, WORLD, instances
 from services.runtime.zenoh_bus import ZenohBus, zenoh_config
 from services.secure import LAUNCHER, RECORDER, SecureRun, identity
 from services.simulate import Collector, Flight
+from services.warmup import warm
 
 STARTUP_TIMEOUT_S = 180.0
 STOP_TIMEOUT_S = 10.0
@@ -118,7 +119,9 @@ def spawn(name: str, argv: list[str], log_dir: Path, *, restart: bool = False) -
         if restart:
             f.write(b"--- restarted by aca up ---\n")
             f.flush()
-        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        # Unbuffered: what a process said before it was killed is in its log.
+        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
     return Child(name, proc, log, argv)
 
 
@@ -226,6 +229,42 @@ class Supervisor:
         self.publish(key("supervisor", w.vehicle, self.namespace, service=w.service), self._encode(msg))
 
 
+class HealthWatch:
+    """The latest health of every service on the bus, to say which one a stalled run waits for."""
+
+    def __init__(self, bus, namespace: str):
+        self.namespace = namespace
+        self.seen: dict[tuple[str, str], tuple[Health, float]] = {}
+        self._decode = msgspec.json.Decoder(Health).decode
+        bus.subscribe(wildcard("health", namespace), self.handle)
+
+    def handle(self, k: str, payload: bytes) -> None:
+        try:
+            parts = split_key(k, self.namespace)
+            self.seen[(parts.parts["service"], parts.vehicle)] = (self._decode(payload), time.monotonic())
+        except (msgspec.ValidationError, msgspec.DecodeError, ValueError, KeyError):
+            pass  # a diagnosis aid only: a bad health message is simply not used
+
+    def late(self, stamp_ns: int, equipped: list[str], children: list[Child]) -> str:
+        """Who has not processed ``stamp_ns`` (the last truth), first on the loop first, and where its log is."""
+        logs = {c.name: c.log for c in children}
+        now = time.monotonic()
+        for vehicle in equipped:
+            for service in PIPELINE:
+                seen = self.seen.get((service, vehicle))
+                log = logs.get(f"{service}-{vehicle}")
+                if seen is None:
+                    return (f"waiting for {service} of {vehicle}, which never published its health "
+                            f"(still starting or compiling?); its log: {log}")
+                health, at = seen
+                if health.header.stamp_ns < stamp_ns:
+                    return (f"waiting for {service} of {vehicle} to process t = {stamp_ns * 1e-9:.2f} s: it is at "
+                            f"t = {health.header.stamp_ns * 1e-9:.2f} s ({health.inputs} inputs, {health.outputs} "
+                            f"outputs, {health.rejects} rejected), its last health {now - at:.0f} s ago; "
+                            f"its log: {log}")
+        return f"every service processed t = {stamp_ns * 1e-9:.2f} s: waiting for the sim; its log: {logs.get('sim-world')}"
+
+
 def first_answers(messages: list) -> list:
     """One message per vehicle and stamp, the first received.
 
@@ -270,11 +309,15 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
        log=sys.stderr) -> Flight:
     """Run the scenario across processes to its last tick; the collected Flight (LaunchError on failure).
 
+    The kernels are compiled (or loaded) first, in this process (:func:`services.warmup.warm`): the
+    watchdog's clocks start after that.
+
     ``secure``: every process a TLS client of the secured router, with the
     certificate of its identity (from ``certs``, else made in the out dir).
     ``restart``: how processes that exit are restarted.
     """
     scenario = load_scenario(Path(scenario_path))
+    warm(scenario, log, prefix="aca up")
     log_dir = Path(out) / "logs" if out else Path(tempfile.mkdtemp(prefix="aca-up-"))
     log_dir.mkdir(parents=True, exist_ok=True)
     children: list[Child] = []
@@ -301,6 +344,7 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
                        else peer_config(connect))
         flight = Flight(scenario)
         Collector(flight, bus, namespace)
+        health = HealthWatch(bus, namespace)
 
         def stamp() -> int:
             with bus.lock:
@@ -356,9 +400,14 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
             if count != last_count or acted:  # a restart starts the stall clock again
                 progress, last_count = now, count
             elif last_count == 0 and now - started > STARTUP_TIMEOUT_S:
-                raise LaunchError(f"no truth after {STARTUP_TIMEOUT_S:.0f} s: services did not come up")
+                with bus.lock:
+                    missing = sorted(f"{s}-{v}" for s, v in instances(scenario) if (s, v) not in health.seen)
+                raise LaunchError(f"no truth after {STARTUP_TIMEOUT_S:.0f} s: services did not come up; no health "
+                                  f"from {', '.join(missing) or 'none missing'}; logs in {log_dir}")
             elif last_count and now - progress > limit:
-                raise LaunchError(f"no progress for {limit:.0f} s at {last_count} truth messages")
+                with bus.lock:
+                    why = health.late(stamp(), [v.id for v in scenario.vehicles if v.equipped], children)
+                raise LaunchError(f"no progress for {limit:.0f} s at {last_count} truth messages: {why}")
     finally:
         stop_all(children)
         if bus is not None:

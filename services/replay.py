@@ -1,4 +1,4 @@
-"""`aca replay`: rerun the services on a recording's inputs and compare, byte for byte.
+"""`aca replay`: rerun the services on a recording's inputs and compare every output.
 
 Like PX4's replay and copper-rs's resimulation: the recorded inputs of a
 stage (default: the truth, so perception onward reruns; ``detections`` for
@@ -9,11 +9,20 @@ every rerun service has answered the previous one. Every output is compared
 with the recorded one; recorded outputs are never republished as if they
 had been computed. The services run in a namespace of their own, so a
 replay never talks to a live system.
+
+Each output is ``identical`` (the same bytes), ``within`` the ulp bound
+(decoded, every float within :data:`ULP_BOUND` units in the last place of
+the larger magnitude, at least of 1.0, every other field equal: what
+another CPU's BLAS kernel or libm variant gives) or ``diverged`` (anything
+else). On the platform that recorded (:func:`services.provenance.numerics`
+equal) every output must be identical.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import sys
 import threading
 import time
 import tomllib
@@ -25,6 +34,8 @@ import msgspec
 
 from schemas import Scenario, key, split_key, stamp_of
 from services.graph import Core, instances, make_core
+from services.provenance import ULP_BOUND, numerics_differ, platform_facts
+from services.recorder.writer import PLATFORM_METADATA
 
 STAGES = ("truth", "detections", "tracks", "assessment")
 PACE_TIMEOUT_S = 30.0
@@ -42,6 +53,8 @@ class Recording:
     namespace: str
     scenario_text: str
     messages: list[tuple[str, int, bytes]]  # (key, log_time_ns, data) in file order
+    platform: dict[str, str] = field(default_factory=dict)
+    """The recording's platform record ({} for a file recorded before it existed)."""
 
     @classmethod
     def read(cls, path: str | Path) -> "Recording":
@@ -58,11 +71,12 @@ class Recording:
                 f.seek(0)
                 meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
         except (McapError, OSError, ValueError) as exc:
-            raise ReplayError(f"{path}: not a readable recording ({exc})") from None
+            raise ReplayError(f"{path}: not a readable recording ({exc}); if its recorder was killed, "
+                              f"rebuild it with aca inspect {path} --recover OUT.mcap") from None
         if not attachments:
             raise ReplayError(f"{path}: no scenario attachment; record with --scenario")
         namespace = meta.get("aca", {}).get("namespace") or messages[0][0].split("/")[0]
-        return cls(path, namespace, attachments[0].data.decode(), messages)
+        return cls(path, namespace, attachments[0].data.decode(), messages, meta.get(PLATFORM_METADATA, {}))
 
 
 def apply_overrides(scenario_text: str, overrides: list[str]) -> Scenario:
@@ -109,45 +123,94 @@ def rerun_instances(scenario: Scenario, stage: str) -> tuple[list[Core], set[str
     return rerun, fed
 
 
-def first_difference(a, b, path: str = "$") -> str | None:
-    """The JSON path of the first difference between two decoded messages, with both values."""
+def ulps(a: float, b: float) -> float:
+    """``|a - b|`` in units in the last place of the larger magnitude, at least of 1.0.
+
+    The floor makes values near zero (in SI units) compare at 2.2e-16
+    absolute, where a relative measure would call 1e-300 against 0 a
+    divergence.
+    """
+    if a == b:
+        return 0.0
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return math.inf
+    return abs(a - b) / math.ulp(max(abs(a), abs(b), 1.0))
+
+
+def compare(a, b, bound: float = ULP_BOUND, path: str = "$") -> tuple[float, str | None]:
+    """``(largest ulps between the floats, the first difference beyond the bound or None)`` of two
+    decoded messages: floats within ``bound`` ulps are equal, everything else must be equal exactly."""
+    if isinstance(a, float) and isinstance(b, float):
+        d = ulps(a, b)
+        return d, None if d <= bound else f"{path}: {a!r} != {b!r} ({d:.3g} ulp)"
     if type(a) is not type(b):
-        return f"{path}: {a!r} != {b!r}"
+        return 0.0, f"{path}: {a!r} != {b!r}"
+    worst = 0.0
     if isinstance(a, dict):
         for k in list(a) + [k for k in b if k not in a]:
             if k not in a or k not in b:
-                return f"{path}.{k}: {'absent' if k not in a else a[k]!r} != {'absent' if k not in b else b[k]!r}"
-            d = first_difference(a[k], b[k], f"{path}.{k}")
-            if d:
-                return d
-        return None
+                return worst, f"{path}.{k}: {'absent' if k not in a else a[k]!r} != {'absent' if k not in b else b[k]!r}"
+            d, where = compare(a[k], b[k], bound, f"{path}.{k}")
+            worst = max(worst, d)
+            if where:
+                return worst, where
+        return worst, None
     if isinstance(a, list):
+        if len(a) != len(b):
+            return worst, f"{path}: {len(a)} items != {len(b)} items"
         for i, (x, y) in enumerate(zip(a, b)):
-            d = first_difference(x, y, f"{path}[{i}]")
-            if d:
-                return d
-        return None if len(a) == len(b) else f"{path}: {len(a)} items != {len(b)} items"
-    return None if a == b else f"{path}: {a!r} != {b!r}"
+            d, where = compare(x, y, bound, f"{path}[{i}]")
+            worst = max(worst, d)
+            if where:
+                return worst, where
+        return worst, None
+    return 0.0, None if a == b else f"{path}: {a!r} != {b!r}"
+
+
+KINDS = ("identical", "within", "diverged")
 
 
 @dataclass
 class Report:
-    """The outcome of a replay: counts and the first divergence (recorded vs replayed)."""
+    """The outcome of a replay: counts of each kind, the first of each (recorded vs replayed)."""
 
     compared: int = 0
     identical: int = 0
+    within: int = 0
+    diverged: int = 0
     not_recorded: int = 0
     missing: int = 0
-    first_divergence: dict | None = None
+    max_ulp: float = 0.0
+    bound_ulp: float = ULP_BOUND
+    first: dict = field(default_factory=dict)
+    """The first output of each kind but identical (``within``, ``diverged``, ``missing``)."""
+    platform_differs: list[str] = field(default_factory=list)
+    """The numerics of this platform that differ from the recording's."""
 
     @property
     def identical_run(self) -> bool:
         return self.compared > 0 and self.compared == self.identical and self.missing == 0
 
+    @property
+    def equivalent_run(self) -> bool:
+        """Nothing diverged or went missing: identical, or floats within the bound."""
+        return self.compared > 0 and self.diverged == 0 and self.missing == 0
+
+    @property
+    def first_divergence(self) -> dict | None:
+        return self.first.get("diverged") or self.first.get("missing")
+
+    def result(self) -> str:
+        if self.identical_run:
+            return "identical"
+        return f"equal within {self.bound_ulp:g} ulp" if self.equivalent_run else "diverged"
+
     def to_dict(self) -> dict:
-        return {"compared": self.compared, "identical": self.identical, "not_recorded": self.not_recorded,
-                "missing": self.missing, "first_divergence": self.first_divergence,
-                "result": "identical" if self.identical_run else "diverged"}
+        return {"compared": self.compared, "identical": self.identical, "within": self.within,
+                "diverged": self.diverged, "not_recorded": self.not_recorded, "missing": self.missing,
+                "max_ulp": self.max_ulp, "bound_ulp": self.bound_ulp, "first": self.first,
+                "first_divergence": self.first_divergence, "platform_differs": self.platform_differs,
+                "result": self.result()}
 
 
 @dataclass
@@ -165,37 +228,52 @@ class _Outputs:
         self.order.append(ident)
 
 
-def _compare(recorded: list[tuple[tuple[str, str, int], bytes]], replayed: _Outputs) -> Report:
-    report = Report()
+def _compare(recorded: list[tuple[tuple[str, str, int], bytes]], replayed: _Outputs, bound: float) -> Report:
+    report = Report(bound_ulp=bound)
     recorded_ids = set()
+
+    def note(kind: str, ident, **extra) -> None:
+        if kind not in report.first:
+            report.first[kind] = {"topic": ident[0], "vehicle": ident[1], "stamp_ns": ident[2],
+                                  "t_s": ident[2] * 1e-9, **extra}
+
     for ident, data in recorded:
         recorded_ids.add(ident)
         got = replayed.got.get(ident)
         if got is None:
             report.missing += 1
-            if report.first_divergence is None:
-                report.first_divergence = {"topic": ident[0], "vehicle": ident[1], "stamp_ns": ident[2],
-                                           "field": "message not reproduced"}
+            note("missing", ident, field="message not reproduced")
             continue
         report.compared += 1
         if got == data:
             report.identical += 1
-        elif report.first_divergence is None:
-            rec, rep = json.loads(data), json.loads(got)
-            report.first_divergence = {
-                "topic": ident[0], "vehicle": ident[1], "stamp_ns": ident[2],
-                "t_s": ident[2] * 1e-9, "seq": rec.get("header", {}).get("seq"),
-                "field": first_difference(rec, rep) or "encoding differs",
-            }
+            continue
+        rec, rep = json.loads(data), json.loads(got)
+        worst, where = compare(rec, rep, bound)
+        report.max_ulp = max(report.max_ulp, worst)
+        seq = rec.get("header", {}).get("seq") if isinstance(rec, dict) else None
+        if where is None:
+            report.within += 1
+            note("within", ident, seq=seq, max_ulp=worst)
+        else:
+            report.diverged += 1
+            note("diverged", ident, seq=seq, field=where)
     report.not_recorded = sum(1 for i in replayed.order if i not in recorded_ids)
     return report
 
 
 def replay(path: str | Path, *, stage: str = "truth", overrides: list[str] = (), in_process: bool = False,
-           record: str | Path | None = None, log=None) -> Report:
-    """Replay ``path`` from ``stage``; the comparison report (ReplayError if it cannot run)."""
+           record: str | Path | None = None, bound_ulp: float = ULP_BOUND, log=None) -> Report:
+    """Replay ``path`` from ``stage``; the comparison report (ReplayError if it cannot run).
+
+    Across processes the kernels are compiled (or loaded) here first, so the services only load them.
+    """
     rec = Recording.read(path)
     scenario = apply_overrides(rec.scenario_text, list(overrides))
+    if not in_process:
+        from services.warmup import warm
+
+        warm(scenario, log or sys.stderr, prefix="aca replay")
     cores, fed = rerun_instances(scenario, stage)
     outputs_topics = {t for c in cores for t in c.outputs}
     inputs: dict[int, list[tuple[str, str, bytes]]] = {}
@@ -220,7 +298,9 @@ def replay(path: str | Path, *, stage: str = "truth", overrides: list[str] = (),
     runner(scenario, cores, inputs, produced, expected, replayed, namespace)
     if record:
         _write_replay(record, rec, inputs, replayed, list(overrides), stage)
-    return _compare(recorded_outputs, replayed)
+    report = _compare(recorded_outputs, replayed, bound_ulp)
+    report.platform_differs = numerics_differ(rec.platform)
+    return report
 
 
 def _write_replay(path, rec: Recording, inputs, replayed: _Outputs, overrides: list[str], stage: str) -> None:
@@ -240,6 +320,7 @@ def _write_replay(path, rec: Recording, inputs, replayed: _Outputs, overrides: l
         writer.add_attachment(rec.path.stem + ".toml", "application/toml", rec.scenario_text.encode(), log_time=0)
         writer.add_metadata("aca", {"namespace": rec.namespace, "replay_of": str(rec.path), "from": stage,
                                     "overrides": ",".join(overrides)})
+        writer.add_metadata(PLATFORM_METADATA, platform_facts())
         for stamp in sorted(inputs):
             for topic, vehicle, data in inputs[stamp]:
                 writer.write(key(topic, vehicle, rec.namespace), data, stamp)

@@ -43,10 +43,12 @@ from schemas import (
     load_scenario,
 )
 from services.graph import WORLD
+from services.provenance import platform_facts
 from services.recorder.writer import (
     ATTACHMENT_MEDIA_TYPE,
     CHUNK_SIZE,
     METADATA_NAME,
+    PLATFORM_METADATA,
     ExtraType,
     RecordingWriter,
     package_versions,
@@ -107,6 +109,7 @@ class Recorder:
         with self.lock:
             self.writer.start()
             self.writer.add_metadata(METADATA_NAME, meta)
+            self.writer.add_metadata(PLATFORM_METADATA, platform_facts())
             if scenario_bytes is not None:
                 mtime = os.stat(scenario_path).st_mtime_ns
                 self.writer.add_attachment(Path(scenario_path).name, ATTACHMENT_MEDIA_TYPE, scenario_bytes,

@@ -23,12 +23,12 @@ at its receipt time with sequence 0. ``publish_time`` is the receipt time.
 from __future__ import annotations
 
 import json
-from importlib import metadata as _metadata
 from typing import IO, Any, Iterable, Mapping, NamedTuple
 
 from mcap.writer import CompressionType, Writer
 
 from schemas import DEFAULT_NAMESPACE, all_keys, foxglove_schema, split_key, stamp_of
+from services.provenance import package_versions
 from services.runtime.bus import key_matches
 
 __all__ = [
@@ -36,6 +36,7 @@ __all__ = [
     "CHUNK_SIZE",
     "MESSAGE_ENCODING",
     "METADATA_NAME",
+    "PLATFORM_METADATA",
     "SCHEMA_ENCODING",
     "ExtraType",
     "RecordingWriter",
@@ -49,7 +50,8 @@ ATTACHMENT_MEDIA_TYPE = "application/toml"
 CHUNK_SIZE = 1024 * 1024
 """Chunk size in bytes before compression; the shell also closes a chunk every second."""
 
-VERSIONED_PACKAGES = ("uav-aca", "numpy", "msgspec", "mcap", "eclipse-zenoh", "numba")
+PLATFORM_METADATA = "platform"
+"""The metadata record of the platform that made a recording (:func:`services.provenance.platform_facts`)."""
 
 
 class ExtraType(NamedTuple):
@@ -65,29 +67,6 @@ class ExtraType(NamedTuple):
     pattern: str
     type: Any
     schema_name: str
-
-
-def package_versions() -> dict[str, str]:
-    """Installed version of every package a recording depends on ("not installed" if absent)."""
-    out = {}
-    for name in VERSIONED_PACKAGES:
-        try:
-            out[name] = _metadata.version(name)
-        except _metadata.PackageNotFoundError:
-            out[name] = _checkout_version() if name == "uav-aca" else "not installed"
-    return out
-
-
-def _checkout_version() -> str:
-    """uav-aca run from a checkout without being installed: the pyproject's version."""
-    import tomllib
-    from pathlib import Path
-
-    try:
-        with open(Path(__file__).resolve().parents[2] / "pyproject.toml", "rb") as f:
-            return f"{tomllib.load(f)['project']['version']} (checkout, not installed)"
-    except (OSError, KeyError, tomllib.TOMLDecodeError):
-        return "not installed"
 
 
 class RecordingWriter:

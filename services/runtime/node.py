@@ -88,10 +88,12 @@ class Node:
     input drive it when other inputs are late or lost (``Core.clock``):
     stale data become the step's to judge, never a hang. A lockstep run
     never needs it (each stamp's inputs all come before the next stamp's).
+    ``announce`` (a service process) logs the first accepted input and the
+    first output, so a log shows how far a run that failed got.
     """
 
     def __init__(self, core: Core, bus: Bus, namespace: str, *, join: bool = True, on_input=None,
-                 log=sys.stderr, live: bool = False):
+                 log=sys.stderr, live: bool = False, announce: bool = False):
         self.core = core
         self.bus = bus
         self.namespace = namespace
@@ -100,6 +102,7 @@ class Node:
         self.join = join
         self.on_input = on_input
         self.live = live
+        self._unannounced = {"input", "output"} if announce else set()
         self.clock_seen: tuple[int, int] | None = None
         """Live: (stamp, monotonic wall ns) of the latest accepted clock input."""
         self._encoder = msgspec.json.Encoder()
@@ -126,8 +129,27 @@ class Node:
         now = time.monotonic()
         if now - self._last_log >= REJECT_LOG_EVERY_S:  # bounded-rate log
             self._last_log = now
-            print(f"{self.core.service}[{self.core.vehicle}]: rejected: {reason}" + (f" ({detail})" if detail else ""),
-                  file=self.log)
+            print(f"{self.name}: rejected: {reason}" + (f" ({detail})" if detail else ""), file=self.log)
+
+    @property
+    def input_keys(self) -> list[str]:
+        return sorted(self._slot_of)
+
+    @property
+    def name(self) -> str:
+        return f"{self.core.service}[{self.core.vehicle}]"
+
+    def reject_summary(self) -> str:
+        """Every reject so far, by reason (one log line)."""
+        total = sum(self.rejects.values())
+        return f"{self.name}: {total} rejected of {self.inputs} inputs" + (
+            ": " + "; ".join(f"{c} x {r}" for r, c in self.rejects.most_common()) if total else "")
+
+    def _announce(self, what: str, k: str, msg) -> None:
+        self._unannounced.discard(what)
+        header = getattr(msg, "header", None)
+        at = f" at t = {header.stamp_ns * 1e-9:.3f} s" if header is not None else ""
+        print(f"{self.name}: first {what} {k}{at}", file=self.log, flush=True)
 
     def handle(self, k: str, payload: bytes) -> None:
         """One message from the bus."""
@@ -150,6 +172,8 @@ class Node:
             self.reject(stale_reason(slot.topic), f"{stamp}, the last {last}")
             return
         self.latest[slot] = msg
+        if "input" in self._unannounced:
+            self._announce("input", k, msg)
         if self.on_input is not None:
             self.on_input(slot, msg)
         if not self.join:
@@ -232,6 +256,8 @@ class Node:
                 k = self._keys[slot] = key(slot.topic, slot.vehicle, self.namespace)
             self.bus.publish(k, self._encoder.encode(msg))
             self.outputs += 1
+            if "output" in self._unannounced:
+                self._announce("output", k, msg)
 
     def health(self, **extra) -> Health:
         """The health message now (wall clock only in ``wall_ns``)."""

@@ -21,11 +21,13 @@ import time
 
 from schemas import split_key, wildcard
 from services.graph import Core, Slot
+from services.runtime.compiled import CompileMeter
 from services.runtime.node import Node
 from services.runtime.zenoh_bus import ZenohBus
 
 HEALTH_PERIOD_S = 1.0
 LINGER_S = 1.0
+REJECT_SUMMARY_EVERY_S = 10.0
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
@@ -73,14 +75,36 @@ def wait_until_up(bus: ZenohBus, namespace: str, expected: set, stop: threading.
 
 def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str, str]] = frozenset(),
           realtime: bool = False, dt_ns: int = 0, stop: threading.Event | None = None,
-          log=sys.stderr) -> int:
-    """Run ``core`` until stopped (the sim: until its last tick); the exit status."""
+          log=sys.stderr, banner: str = "") -> int:
+    """Run ``core`` until stopped (the sim: until its last tick); the exit status.
+
+    The log gets ``banner`` with the keys, the first input and output, every
+    compilation of kernels, a reject summary whenever the counts changed (at
+    most every :data:`REJECT_SUMMARY_EVERY_S`) and one at the end.
+    """
     stop = stop or threading.Event()
     source = core.start is not None
     paced = realtime and source
     latency = _Latency()
     node = Node(core, bus, namespace, join=not paced, on_input=latency.received if paced else None, log=log,
-                live=realtime)
+                live=realtime, announce=True)
+    print(f"{node.name}: {banner}{'; ' if banner else ''}in: {', '.join(node.input_keys) or 'none'}; "
+          f"out: {', '.join(wildcard(t, namespace) for t in core.outputs)}", file=log, flush=True)
+    meter = CompileMeter().__enter__()
+    reported = {"compiled": 0, "rejects": 0, "at": 0.0}
+
+    def report(final: bool = False) -> None:
+        """Compile time and reject counts into the log, when they changed."""
+        if meter.compiled > reported["compiled"]:
+            print(f"{node.name}: compiled {meter.compiled - reported['compiled']} kernel functions "
+                  f"({meter.seconds:.1f} s compiling so far)", file=log, flush=True)
+            reported["compiled"] = meter.compiled
+        total = sum(node.rejects.values())
+        now = time.monotonic()
+        if final or (total != reported["rejects"] and now - reported["at"] >= REJECT_SUMMARY_EVERY_S):
+            if final or total:
+                print(node.reject_summary(), file=log, flush=True)
+            reported["rejects"], reported["at"] = total, now
     if paced:
         node.last_stamp = 0  # its clock before the first tick: no input may come from far beyond it
     next_health = [0.0]
@@ -99,6 +123,7 @@ def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str,
             with bus.lock:
                 sample = node.health_sample(latency_p50_us=percentile(latency.samples_us, 0.5),
                                             latency_p99_us=percentile(latency.samples_us, 0.99))
+                report()
             bus.publish(*sample)
 
     try:
@@ -135,4 +160,7 @@ def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str,
                         break
         return 0
     finally:
+        meter.__exit__()
+        with bus.lock:
+            report(final=True)
         bus.close()

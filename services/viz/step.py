@@ -227,8 +227,15 @@ def _sphere(p, diameter: float, color: Color) -> SpherePrimitive:
     return SpherePrimitive(pose=_pose(p), size=Vector3(x=diameter, y=diameter, z=diameter), color=color)
 
 
+def _length(v) -> float:
+    """|v| of a 3-vector in IEEE arithmetic: ``np.linalg.norm`` of a 1-D array is a BLAS dot whose kernel,
+    and so whose last bit, depends on the CPU, and a replay must give the same bytes elsewhere."""
+    x, y, z = (float(c) for c in v)
+    return math.sqrt(x * x + y * y + z * z)
+
+
 def _arrow(tail, vector, seconds: float, color: Color) -> ArrowPrimitive:
-    length = float(np.linalg.norm(vector)) * seconds
+    length = _length(vector) * seconds
     return ArrowPrimitive(
         pose=_pose(tail, arrow_orientation(vector)), shaft_length=0.8 * length, shaft_diameter=6.0,
         head_length=0.2 * length, head_diameter=18.0, color=color,
@@ -342,7 +349,7 @@ def step(state: VizState, truths: list[VehicleState], tracks: Tracks, assessment
     for t in truths:
         if t.vehicle == config.vehicle:
             continue
-        distance = float(np.linalg.norm(np.asarray(t.position) - p_o))
+        distance = _length(np.asarray(t.position) - p_o)
         entities.append(entity(
             f"truth/{t.vehicle}", _meta(distance_m=distance),
             spheres=[_sphere(t.position, MARKER_SIZE_M * 0.5, _rgba(TRUTH_RGB, 0.8))],
@@ -355,7 +362,7 @@ def step(state: VizState, truths: list[VehicleState], tracks: Tracks, assessment
         rgb = THREAT_COLORS[a.threat_level] if a is not None else UNASSESSED
         p_i = np.asarray(track.position, dtype=np.float64)
         v_i = np.asarray(track.velocity, dtype=np.float64)
-        distance = float(np.linalg.norm(p_i - p_o))
+        distance = _length(p_i - p_o)
         spheres = [_sphere(p_i, MARKER_SIZE_M, _rgba(rgb))]
         cylinders = []
         if math.isinf(config.half_height_m):

@@ -149,7 +149,8 @@ def compare(a, b, bound: float = ULP_BOUND, path: str = "$") -> tuple[float, str
     if isinstance(a, dict):
         for k in list(a) + [k for k in b if k not in a]:
             if k not in a or k not in b:
-                return worst, f"{path}.{k}: {'absent' if k not in a else a[k]!r} != {'absent' if k not in b else b[k]!r}"
+                shown = [repr(m[k]) if k in m else "absent" for m in (a, b)]
+                return worst, f"{path}.{k}: {shown[0]} != {shown[1]}"
             d, where = compare(a[k], b[k], bound, f"{path}.{k}")
             worst = max(worst, d)
             if where:

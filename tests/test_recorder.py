@@ -29,6 +29,7 @@ import zenoh
 from mcap.reader import make_reader
 from msgspec import Struct
 
+from services.provenance import numerics
 from schemas import (
     TOPICS,
     Assessment,
@@ -254,7 +255,7 @@ def test_record_writes_metadata_attachment_and_flushes_within_the_period(tmp_pat
         with pytest.raises(RecordingError, match="without a footer"):
             inspect(live)
         got = recover(live, tmp_path / "live-recovered.mcap")
-        assert got["damaged_tail"] and got["attachments"] == 1 and got["metadata"] == 1
+        assert got["damaged_tail"] and got["attachments"] == 1 and got["metadata"] == 2  # aca, platform
         counts = {c["topic"]: c["messages"] for c in inspect(tmp_path / "live-recovered.mcap")["channels"]}
         assert counts[k] == 500  # plus the recorder's own health beats, recorded like any message
         assert got["messages"] == sum(counts.values()) and set(counts) == {k, f"{ns}/world/health/recorder"}
@@ -267,8 +268,10 @@ def test_record_writes_metadata_attachment_and_flushes_within_the_period(tmp_pat
     assert counts[topic_key("truth", "uav1", ns)] == 500 and counts[f"{ns}/world/health/recorder"] >= 1
     assert info["attachments"] == [{"name": "paper.toml", "media_type": "application/toml",
                                     "size_bytes": SCENARIO.stat().st_size}]
-    (meta,) = info["metadata"]
-    assert meta["name"] == "aca"
+    meta, platform = info["metadata"]
+    assert meta["name"] == "aca" and platform["name"] == "platform"
+    assert platform["data"]["blas"] and platform["data"]["cpu.model"] and platform["data"]["commit"]
+    assert set(numerics()) <= set(platform["data"])
     data = meta["data"]
     assert data["scenario"] == "paper" and data["namespace"] == ns and data["scenario_file"] == "paper.toml"
     for pkg in ("uav-aca", "numpy", "msgspec", "mcap", "eclipse-zenoh", "numba"):
@@ -426,7 +429,7 @@ def test_sigkilled_recorder_loses_at_most_the_last_second_and_recover_gives_the_
     assert str(rig.out) in str(exc.value) and "\n" not in str(exc.value)
 
     got = recover(rig.out, tmp_path / "recovered.mcap")
-    assert got["damaged_tail"] and got["attachments"] == 1 and got["metadata"] == 1
+    assert got["damaged_tail"] and got["attachments"] == 1 and got["metadata"] == 2  # aca, platform
     _, _, messages = read_all(tmp_path / "recovered.mcap")
     recovered = {(c.topic, m.data): m for c, m in messages}
     assert len(recovered) == len(messages) == got["messages"]

@@ -1,6 +1,8 @@
 """Recordings end to end: the golden replay, determinism, divergence, schemas of every channel."""
 
 import json
+import math
+import os
 import subprocess
 import sys
 import uuid
@@ -10,7 +12,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from services.replay import replay
+from services.provenance import numerics_differ
+from services.replay import Recording, compare, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "paper_radar_12s.mcap"
@@ -32,17 +35,59 @@ def channels(path):
     return out
 
 
-def test_golden_replays_identically_in_process():
-    report = replay(GOLDEN, in_process=True)
-    assert report.identical_run and report.compared > 1000, report.to_dict()
+GOLDEN_PLATFORM_DIFFERS = numerics_differ(Recording.read(GOLDEN).platform)
+"""Empty on the platform that made the golden file: there its replays must be identical."""
+
+
+def check_golden_report(report: dict, capsys, how: str) -> None:
+    """Identical on the golden file's platform, nothing diverged anywhere; the classification printed."""
+    with capsys.disabled():
+        print(f"\ngolden replay {how}: {report['identical']} identical, {report['within']} within "
+              f"{report['bound_ulp']:g} ulp (largest {report['max_ulp']:g}), {report['diverged']} diverged; "
+              f"platform differs in: {', '.join(GOLDEN_PLATFORM_DIFFERS) or 'nothing'}")
+    assert report["compared"] > 1000 and report["missing"] == 0 and report["diverged"] == 0, report
+    if not GOLDEN_PLATFORM_DIFFERS:
+        assert report["result"] == "identical" and report["identical"] == report["compared"], report
+
+
+def test_golden_replays_identically_in_process(capsys):
+    check_golden_report(replay(GOLDEN, in_process=True).to_dict(), capsys, "in-process")
 
 
 @pytest.mark.timeout(300)
-def test_golden_replays_identically_across_processes():
+def test_golden_replays_identically_across_processes(capsys):
     result = aca("replay", str(GOLDEN), "--json")
     assert result.returncode == 0, result.stdout + result.stderr[-2000:]
+    check_golden_report(json.loads(result.stdout.strip().splitlines()[-1]), capsys, "across processes")
+
+
+@pytest.mark.timeout(600)
+def test_golden_replay_on_an_emulated_platform_diverges_nowhere(capsys):
+    """Another OpenBLAS kernel and numba's generic CPU target, as on another machine."""
+    env = {**os.environ, "OPENBLAS_CORETYPE": "Prescott", "NUMBA_CPU_NAME": "generic"}
+    result = subprocess.run([sys.executable, "-m", "services.cli", "replay", str(GOLDEN), "--in-process", "--json"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert result.returncode == 0, result.stdout + result.stderr[-2000:]
     report = json.loads(result.stdout.strip().splitlines()[-1])
-    assert report["result"] == "identical" and report["compared"] == report["identical"] > 1000
+    assert {"blas", "llvm.cpu", "env.OPENBLAS_CORETYPE", "env.NUMBA_CPU_NAME"} <= set(report["platform_differs"])
+    with capsys.disabled():
+        print(f"\ngolden replay under OPENBLAS_CORETYPE=Prescott NUMBA_CPU_NAME=generic: {report['identical']} "
+              f"identical, {report['within']} within {report['bound_ulp']:g} ulp (largest {report['max_ulp']:g}), "
+              f"{report['diverged']} diverged")
+    assert report["compared"] > 1000 and report["missing"] == 0 and report["diverged"] == 0, report
+
+
+def test_replay_comparison_tells_identical_within_and_diverged():
+    assert compare({"a": [1.0, 2]}, {"a": [1.0, 2]}) == (0.0, None)
+    assert compare(1.0, 1.0 + 2.0 ** -52) == (1.0, None)  # one ulp
+    assert compare(0.0, 1e-300) == (pytest.approx(1e-300 / 2.0 ** -52), None)  # near zero: the floor of 1.0
+    worst, where = compare({"x": 1e6}, {"x": 1e6 + 65 * math.ulp(1e6)})
+    assert where == "$.x: 1000000.0 != 1000000.0000000076 (65 ulp)" and worst == 65
+    assert compare({"mode": "avoid"}, {"mode": "nominal"})[1] == "$.mode: 'avoid' != 'nominal'"
+    assert compare({"id": 3}, {"id": 4})[1] == "$.id: 3 != 4"
+    assert compare([1.0], [1.0, 2.0])[1] == "$: 1 items != 2 items"
+    assert compare({"a": 1.0}, {"b": 1.0})[1] == "$.a: 1.0 != absent"
+    assert compare(1.0, 1.0 + 2.0 ** -52, bound=0)[1] is not None  # --strict
 
 
 def test_replay_from_detections_reruns_estimation_onward():
@@ -60,7 +105,7 @@ def test_changed_reserve_diverges_at_the_first_assessed_track():
     d = json.loads(result.stdout.strip().splitlines()[-1])["first_divergence"]
     assert d["topic"] == "assessment" and d["vehicle"] == "uav2" and d["stamp_ns"] == first
     assert d["field"].startswith("$.assessments[0].reserve_m:")
-    assert "first divergence: assessment of uav2" in result.stdout
+    assert "first diverged: assessment of uav2" in result.stdout
 
 
 @pytest.mark.timeout(600)
@@ -78,7 +123,15 @@ def test_recording_twice_gives_identical_outputs_and_both_replay_identically(tmp
 
     a, b = (strip(p, ns) for p, ns in zip(paths, namespaces))
     assert a == b and len(a) == 8  # 2 truths, detections, tracks, assessment, command, scene, log
-    assert a == strip(GOLDEN, "aca")  # and the golden file is what this code records today
+    golden = strip(GOLDEN, "aca")  # and the golden file is what this code records today:
+    if GOLDEN_PLATFORM_DIFFERS:  # elsewhere the same within the ulp bound
+        assert a.keys() == golden.keys()
+        for topic, msgs in a.items():
+            assert len(msgs) == len(golden[topic])
+            for x, y in zip(msgs, golden[topic]):
+                assert compare(json.loads(x), json.loads(y))[1] is None, topic
+    else:
+        assert a == golden
     for path in paths:
         assert replay(path, in_process=True).identical_run
 

@@ -75,21 +75,21 @@ def step(state: ConflictState, own: VehicleState, tracks: Tracks, config: Confli
     """Assess every track against the own state at the tracks' stamp."""
     assessments: list[Assessment] = []
     k = len(tracks.tracks)
-    if k:
-        # One conversion for the own state and the tracks: rows own position, own velocity, positions, velocities.
-        rows = np.array([own.position, own.velocity, *[t.position for t in tracks.tracks],
-                         *[t.velocity for t in tracks.tracks]], dtype=np.float64)
-        sigma = np.array([position_sigma_m(t.covariance) for t in tracks.tracks])
-        out = np.empty((k, len(ASSESS_COLUMNS)))
-        assess_tracks(rows[0], rows[1], rows[2:2 + k], rows[2 + k:], sigma, k, config.kernel_params, out)
-        for track, row in zip(tracks.tracks, out.tolist()):
-            conflict = row[A_CONFLICT] != 0.0
-            assessments.append(Assessment(
-                track_id=track.track_id, conflict=conflict, t_cpa_s=row[A_T_CPA], d_cpa_m=row[A_D_CPA],
-                threat_level=int(row[A_THREAT]), reserve_m=row[A_RESERVE],
-                t_in_s=row[A_T_IN] if conflict else UNSET, t_out_s=row[A_T_OUT] if conflict else UNSET,
-                range_m=row[A_RANGE],
-            ))
+    # The kernel is called with no track too: every tick calls it, so the launcher's warm-up compiles it.
+    # One conversion for the own state and the tracks: rows own position, own velocity, positions, velocities.
+    rows = np.array([own.position, own.velocity, *[t.position for t in tracks.tracks],
+                     *[t.velocity for t in tracks.tracks]], dtype=np.float64)
+    sigma = np.array([position_sigma_m(t.covariance) for t in tracks.tracks], dtype=np.float64)
+    out = np.empty((k, len(ASSESS_COLUMNS)))
+    assess_tracks(rows[0], rows[1], rows[2:2 + k], rows[2 + k:], sigma, k, config.kernel_params, out)
+    for track, row in zip(tracks.tracks, out.tolist()):
+        conflict = row[A_CONFLICT] != 0.0
+        assessments.append(Assessment(
+            track_id=track.track_id, conflict=conflict, t_cpa_s=row[A_T_CPA], d_cpa_m=row[A_D_CPA],
+            threat_level=int(row[A_THREAT]), reserve_m=row[A_RESERVE],
+            t_in_s=row[A_T_IN] if conflict else UNSET, t_out_s=row[A_T_OUT] if conflict else UNSET,
+            range_m=row[A_RANGE],
+        ))
     out = ConflictAssessment(
         header=Header(stamp_ns=tracks.header.stamp_ns, seq=state.seq, source="conflict"),
         vehicle=own.vehicle, assessments=assessments,

@@ -1,0 +1,121 @@
+"""Cold start: the launcher's warm-up reaches every kernel, where the cache lives, what a failed run says."""
+
+import io
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from schemas import Header, Health, key
+from services.kernels import cache_dir
+from services.launch import Child, HealthWatch
+from services.runtime.bus import MemoryBus
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = sorted((ROOT / "deploy" / "scenarios").glob("*.toml"))
+
+COVERAGE = textwrap.dedent("""
+    import importlib, json, pkgutil, sys
+    from pathlib import Path
+    from numba.core.registry import CPUDispatcher
+    import services.kernels as K
+    from schemas import load_scenario
+    from services.simulate import fly
+    from services.warmup import warm
+
+    def signatures():
+        out = set()
+        for m in pkgutil.iter_modules(K.__path__):
+            mod = importlib.import_module("services.kernels." + m.name)
+            for name, f in vars(mod).items():
+                if isinstance(f, CPUDispatcher):
+                    out |= {f"{m.name}.{name}{s}" for s in f.signatures}
+        return out
+
+    text = Path(sys.argv[1]).read_text() + sys.argv[2]
+    scenario = load_scenario(text)
+    warm(scenario)
+    warmed = signatures()
+    fly(scenario)
+    print(json.dumps({"warmed": len(warmed), "missed": sorted(signatures() - warmed)}))
+""")
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("path,extra", [(p, "") for p in SCENARIOS]
+                         + [(ROOT / "deploy" / "scenarios" / "paper.toml", '\n[sensors]\nkind = "radar"\n'),
+                            (ROOT / "deploy" / "scenarios" / "crossing.toml", '\n[sensors]\nkind = "adsb"\n')],
+                         ids=[p.stem for p in SCENARIOS] + ["paper-radar", "crossing-adsb"])
+def test_warm_up_reaches_every_kernel_a_whole_flight_calls(path, extra):
+    """Flying a scenario whole after the launcher's warm-up (its first second) needs no kernel signature
+    the warm-up did not compile: the services then only load from the cache."""
+    result = subprocess.run([sys.executable, "-c", COVERAGE, str(path), extra], cwd=ROOT, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["warmed"] > 5 and report["missed"] == [], report
+
+
+def test_cache_dir_is_numbas_own_unless_nothing_is_writable(tmp_path):
+    package, user, temp = tmp_path / "pkg", tmp_path / "home" / ".cache" / "numba", tmp_path / "tmp"
+    everything = lambda folder: True  # noqa: E731
+    nothing = lambda folder: False  # noqa: E731
+    assert cache_dir(package, user, temp, 1000, writable=everything) is None  # in-tree __pycache__
+    read_only_install = lambda folder: folder == user  # noqa: E731
+    assert cache_dir(package, user, temp, 1000, writable=read_only_install) is None  # numba's user cache
+    assert cache_dir(package, user, temp, 1000, writable=nothing) == temp / "uav-aca-numba-1000"
+
+
+def test_kernels_import_and_cache_with_an_unusable_home(tmp_path):
+    """HOME unusable, NUMBA_CACHE_DIR unset: where the package dir is writable numba uses it, and the
+    process never fails to import a kernel."""
+    env = {"PATH": "/usr/bin:/bin", "HOME": "/nonexistent", "PYTHONPATH": str(ROOT)}
+    code = ("import os, services.kernels.geometry as g, numpy as np; from services.kernels import cache_location;"
+            "g.detect(np.zeros((1, 3)), np.ones((1, 3)), np.full((1, 3), 100.0), np.zeros((1, 3)), 10.0, 60.0);"
+            "print(cache_location())")
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip()
+
+
+def health(service, vehicle, stamp_ns, inputs=10):
+    return msgspec.json.encode(Health(header=Header(stamp_ns=stamp_ns, seq=1, source=service), service=service,
+                                      vehicle=vehicle, inputs=inputs, outputs=inputs, rejects=0))
+
+
+def test_a_stalled_run_names_the_service_it_waits_for_and_its_log(tmp_path):
+    bus = MemoryBus()
+    watch = HealthWatch(bus, "aca")
+    children = [Child(f"{s}-uav2", None, tmp_path / f"{s}-uav2.log", []) for s in ("perception", "estimation")]
+    assert watch.late(100, ["uav2"], children).startswith("waiting for perception of uav2, which never published")
+    for service in ("perception", "estimation", "conflict", "avoidance"):
+        bus.publish(key("health", "uav2", "aca", service=service), health(service, "uav2", 100))
+    bus.publish(key("health", "uav2", "aca", service="estimation"), health("estimation", "uav2", 50))
+    bus.publish(key("health", "uav2", "aca", service="conflict"), b"{not json")  # ignored, the last good one stands
+    why = watch.late(100, ["uav2"], children)
+    assert why.startswith("waiting for estimation of uav2 to process t = 0.00 s: it is at t = 0.00 s"), why
+    assert str(tmp_path / "estimation-uav2.log") in why
+    bus.publish(key("health", "uav2", "aca", service="estimation"), health("estimation", "uav2", 100))
+    assert watch.late(100, ["uav2"], children).startswith("every service processed t = 0.00 s: waiting for the sim")
+
+
+def test_the_warm_up_says_once_that_it_compiles_and_how_long_it_took():
+    from schemas import load_scenario
+    from services.runtime.compiled import CompileMeter
+    from services.warmup import warm
+
+    log = io.StringIO()
+    first = []
+    with CompileMeter(on_first=lambda: first.append(1)) as meter:
+        result = warm(load_scenario(ROOT / "deploy" / "scenarios" / "crossing.toml"), log)
+    assert result.compiled == meter.compiled and len(first) == min(meter.compiled, 1)
+    text = log.getvalue()
+    if result.compiled:  # a cold cache in this process's view
+        assert text.startswith("aca: compiling kernels, first run only") and text.count("\n") == 1
+    else:
+        assert text == ""

@@ -29,7 +29,6 @@ import zenoh
 from mcap.reader import make_reader
 from msgspec import Struct
 
-from services.provenance import numerics
 from schemas import (
     TOPICS,
     Assessment,
@@ -50,6 +49,7 @@ from schemas import (
 )
 from services.inspect import RecordingError, format_table, inspect, recover
 from services.launch import free_port
+from services.provenance import numerics
 from services.recorder import ExtraType, RecordingWriter, record
 from services.recorder.service import FLUSH_PERIOD_S
 from services.runtime.bus import MemoryBus

@@ -14,7 +14,8 @@
   is used nowhere else;
 - ``targets`` and ``targets_met``: the one-core targets (detection >= 25 M
   pairs/s and detection + resolution >= 10 M pairs/s at 1e6, single pair
-  <= 5 us) and whether this run met them;
+  <= 5 us) and whether this run met them (``null``: not measured, as the
+  1e6 targets under ``--quick``);
 - ``mix``: the workload (seed, pairs, fraction in conflict); ``machine``:
   CPU model, cores, Python/numpy/numba versions.
 
@@ -171,8 +172,9 @@ def bench_core(quick: bool = False) -> dict:
         "speedup_vs_numpy": detect_rate[top] / numpy_rate,
         "targets": dict(TARGETS),
         "targets_met": {
-            "detect_pairs_per_s_at_1e6": (not quick) and detect_rate[top] >= TARGETS["detect_pairs_per_s_at_1e6"],
-            "resolve_pairs_per_s_at_1e6": (not quick) and resolve_rate[top] >= TARGETS["resolve_pairs_per_s_at_1e6"],
+            # None: not measured (quick stops at N = 1e5), never a "false" it did not see.
+            "detect_pairs_per_s_at_1e6": None if quick else detect_rate[top] >= TARGETS["detect_pairs_per_s_at_1e6"],
+            "resolve_pairs_per_s_at_1e6": None if quick else resolve_rate[top] >= TARGETS["resolve_pairs_per_s_at_1e6"],
             "single_pair_us_max": single_pair_us <= TARGETS["single_pair_us_max"],
         },
         "mix": {

@@ -51,10 +51,20 @@ def _fly_and_report(scenario, out: Path) -> dict:
     return write_report(out, scenario, flight.truths, flight.consumed_commands())
 
 
+def _print_summary(summary: dict, title: str, out: Path, as_json: bool) -> None:
+    from services.report import format_summary
+
+    if as_json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary, title))
+        print(f"  summary.json, trajectory.csv and figures in {out}/")
+
+
 def cmd_simulate(args) -> int:
     scenario = _load(args.scenario)
     summary = _fly_and_report(scenario, Path(args.out))
-    print(json.dumps(summary, indent=2))
+    _print_summary(summary, f"{scenario.name}: {scenario.duration_s:g} s in-process", Path(args.out), args.json)
     return 1 if summary["loss_of_separation"] else 0
 
 
@@ -78,23 +88,16 @@ def cmd_demo(args) -> int:
         print(f"aca demo: FAILED: {exc}", file=sys.stderr)
         return 1
     s = write_report(out, flight.scenario, flight.truths, flight.consumed_commands())
-    v = next(iter(s["vehicles"].values()))
     from services.graph import instances
+    from services.report import format_summary, run_ok
 
     processes = len(instances(flight.scenario)) + 2  # and a router and the recorder
-    print(f"paper encounter, noisy radar, {len(flight.truths) // len(flight.scenario.vehicles)} ticks "
-          f"across {processes} processes")
-    print(f"  minimum separation {s['min_separation_m']:.1f} m (safety interval {s['separation_minimum_m']:.0f} m)"
-          f" at t = {s['min_separation_t_s']:.1f} s; loss of separation: {'YES' if s['loss_of_separation'] else 'no'}")
-    print(f"  largest roll command {s['max_abs_roll_cmd_deg']:.1f} deg (limit {s['roll_limit_deg']:.0f}), "
-          f"pitch rate {s['max_abs_pitch_rate_cmd_dps']:.2f} deg/s (limit {s['pitch_rate_limit_dps']:.0f})")
-    print(f"  time avoiding {v['time_in_mode_s'].get('avoid', 0.0):.1f} s, largest route deviation "
-          f"{v['max_route_deviation_m']:.0f} m, rejoined route: {'yes' if v['rejoined_route'] else 'NO'}")
+    print(format_summary(s, f"paper encounter, noisy radar, {len(flight.truths) // len(flight.scenario.vehicles)} "
+                            f"ticks across {processes} processes"))
     print(f"  summary.json, trajectory.csv, figures and logs in {out}/")
     print(f"  recording: {recording} (aca inspect / aca replay it, or open it in Foxglove with "
           f"deploy/foxglove/layout.json)")
-    ok = not s["loss_of_separation"] and s["commands_within_limits"] and v["rejoined_route"]
-    return 0 if ok else 1
+    return 0 if run_ok(s) else 1
 
 
 def _zenoh_config(args):
@@ -182,7 +185,8 @@ def cmd_up(args) -> int:
         return 1
     if args.out:
         summary = write_report(Path(args.out), flight.scenario, flight.truths, flight.consumed_commands())
-        print(json.dumps(summary, indent=2))
+        _print_summary(summary, f"{flight.scenario.name}: {len(flight.truths) // len(flight.scenario.vehicles)} "
+                                f"ticks over Zenoh", Path(args.out), args.json)
         return 1 if summary["loss_of_separation"] else 0
     return 0
 
@@ -338,10 +342,9 @@ def cmd_montecarlo(args) -> int:
         campaign.dump(config, results, Path(args.dump))
     if args.plots:
         campaign.plots(results, summary, Path(args.plots))
-    text = json.dumps(summary, indent=2)
     if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+    print(campaign.format_report(summary))
     return 0
 
 
@@ -360,6 +363,7 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="fly a scenario in-process; write summary, trajectory and figures")
     s.add_argument("scenario", help="scenario TOML file")
     s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("encounters", help="batch conflict prediction and resolution, JSON Lines in and out")
@@ -379,7 +383,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--batch-size", type=int, default=250, help="encounters per task (default: 250)")
     s.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler to run on (default: a local cluster)")
     s.add_argument("--workers", type=int, help="local cluster worker processes (default: one per core)")
-    s.add_argument("--json", metavar="OUT", help="also write the results JSON here")
+    s.add_argument("--json", metavar="OUT", help="also write the report as JSON here")
     s.add_argument("--dump", metavar="DIR", help="write every encounter as a scenario TOML and results.jsonl")
     s.add_argument("--plots", metavar="DIR", help="write the figures here")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -395,6 +399,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--namespace", default="aca", help="key-expression namespace (default: aca)")
     s.add_argument("--realtime", action="store_true", help="pace the sim on the wall clock instead of lockstep")
     s.add_argument("--out", help="write summary.json, trajectory.csv, figures and logs here")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
     s.add_argument("--record", metavar="FILE.mcap", help="record every message of the run")
     s.add_argument("--secure", action="store_true",
                    help="TLS with mutual authentication and the router's access control (deploy/secure/)")

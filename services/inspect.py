@@ -270,7 +270,8 @@ def inspect(path: str | os.PathLike, gap_s: float = GAP_S) -> dict[str, Any]:
                     header = ev[1]
     except _Damage as d:
         where = f" at byte {d.offset}" if d.offset >= 0 else ""
-        raise RecordingError(f"{p}: {d.what}{where}") from None
+        raise RecordingError(f"{p}: {d.what}{where}; aca inspect {p} --recover OUT.mcap rebuilds what it "
+                             f"holds") from None
     if stats is not None and stats.message_count != total:
         raise RecordingError(f"{p}: corrupted: the summary counts {stats.message_count} messages, "
                              f"the data section holds {total}")

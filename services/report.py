@@ -78,10 +78,15 @@ def separations(scenario: Scenario, series: dict[str, Series]):
     return out
 
 
+def planned_points(scenario: Scenario, vehicle: str) -> np.ndarray:
+    """The planned path's vertices: start, waypoints, then straight on."""
+    spec = next(v for v in scenario.vehicles if v.id == vehicle)
+    return np.vstack([spec.position, planned_path(spec.position, spec.velocity, spec.route)])
+
+
 def route_deviation_m(scenario: Scenario, vehicle: str, position: np.ndarray) -> np.ndarray:
     """Distance of each position from the planned path (start, waypoints, then straight on)."""
-    spec = next(v for v in scenario.vehicles if v.id == vehicle)
-    pts = np.vstack([spec.position, planned_path(spec.position, spec.velocity, spec.route)])
+    pts = planned_points(scenario, vehicle)
     best = np.full(len(position), np.inf)
     for a, b in zip(pts[:-1], pts[1:]):
         ab = b - a
@@ -157,36 +162,86 @@ def write_trajectory_csv(path: Path, truths: list[VehicleState], commands: list[
                         *map(repr, t.velocity), *extra])
 
 
+ENCOUNTER_WINDOW_S = 40.0
+"""The plan view shows this long either side of the closest approach (at equal scale: a manoeuvre of a
+few hundred metres is lost on a route of many kilometres)."""
+
+
+def closest_approach(scenario: Scenario, series: dict[str, Series]) -> tuple[tuple[str, str], int, float]:
+    """``(pair, tick index, distance_m)`` of the run's smallest separation."""
+    best = None
+    for pair, (_, dist, _) in separations(scenario, series).items():
+        k = int(np.argmin(dist))
+        if best is None or dist[k] < best[2]:
+            best = (pair, k, float(dist[k]))
+    return best
+
+
+def _legend_outside(ax) -> None:
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small")
+
+
 def write_figures(out: Path, scenario: Scenario, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> None:
-    """Figure 11 (a)-(d): 3D paths, separation, roll command, pitch-rate command."""
+    """Figure 11 (a)-(d): paths (plan view at equal scale around the encounter, altitude profile),
+    separation with its minimum, roll command, pitch-rate command."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     series = vehicle_series(truths)
-    fig = plt.figure(figsize=(8, 6))
-    ax = fig.add_subplot(projection="3d")
-    for vid, s in series.items():
-        ax.plot(s.position[:, 0], s.position[:, 1], s.position[:, 2], label=vid)
-        ax.scatter(*s.position[0], marker="o")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_zlabel("up (m)")
-    ax.set_title(f"{scenario.name}: trajectories")
-    ax.legend()
+    (own, other), k, d_min = closest_approach(scenario, series)
+    t_min = float(series[own].t_s[k])
+    s_m = scenario.separation.minimum_m
+    fig, (plan, profile) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": [1.1, 1.0]})
+    window = {vid: np.abs(sr.t_s - t_min) <= ENCOUNTER_WINDOW_S for vid, sr in series.items()}
+    for vid, sr in series.items():
+        line, = plan.plot(sr.position[window[vid], 0], sr.position[window[vid], 1], label=vid)
+        if any(v.id == vid and v.equipped for v in scenario.vehicles):
+            planned = planned_points(scenario, vid)
+            plan.plot(planned[:, 0], planned[:, 1], ":", color=line.get_color(), linewidth=1)
+        profile.plot(sr.t_s, sr.position[:, 2], color=line.get_color(), label=vid)
+    pa, pb = series[own].position[k], series[other].position[k]
+    plan.plot([pa[0], pb[0]], [pa[1], pb[1]], "k-", linewidth=1)
+    plan.scatter([pa[0], pb[0]], [pa[1], pb[1]], color="k", zorder=3, s=18,
+                 label=f"closest approach {d_min:.0f} m at t = {t_min:.1f} s")
+    plan.add_patch(matplotlib.patches.Circle(pb[:2], s_m, fill=False, linestyle="--", color="0.5",
+                                             label=f"S = {s_m:.0f} m around {other}"))
+    centre = (pa[:2] + pb[:2]) / 2
+    spans = [np.ptp(sr.position[window[vid], :2], axis=0) for vid, sr in series.items() if window[vid].any()]
+    half = max(3 * s_m, 0.55 * float(np.max(spans))) if spans else 3 * s_m
+    plan.set_xlim(centre[0] - half, centre[0] + half)
+    plan.set_ylim(centre[1] - half, centre[1] + half)
+    plan.set_aspect("equal")
+    plan.set_xlabel("east (m)")
+    plan.set_ylabel("north (m)")
+    plan.set_title(f"plan view, t = {t_min - ENCOUNTER_WINDOW_S:.0f} to {t_min + ENCOUNTER_WINDOW_S:.0f} s "
+                   f"(dotted: planned route)", fontsize="medium")
+    plan.legend(loc="best", fontsize="small")
+    profile.axvline(t_min, color="k", linewidth=1, linestyle="--", label="closest approach")
+    profile.set_xlabel("t (s)")
+    profile.set_ylabel("up (m)")
+    profile.set_title("altitude profile", fontsize="medium")
+    profile.legend(loc="best", fontsize="small")
+    fig.suptitle(f"{scenario.name}: trajectories")
+    fig.tight_layout()
     fig.savefig(out / "trajectory.png", dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for (own, other), (t, dist, _) in separations(scenario, series).items():
-        ax.plot(t, dist, label=f"{own} - {other}")
-    ax.axhline(scenario.separation.minimum_m, linestyle="--", color="k", label="safety interval S")
+    fig, ax = plt.subplots(figsize=(9, 4))
+    top = 0.0
+    for pair, (t, dist, _) in separations(scenario, series).items():
+        ax.plot(t, dist, label=f"{pair[0]} - {pair[1]}")
+        top = max(top, float(dist[0]))
+    ax.axhline(s_m, linestyle="--", color="k", label=f"safety interval S = {s_m:.0f} m")
+    ax.scatter([t_min], [d_min], color="k", zorder=3)
+    ax.annotate(f"minimum {d_min:.1f} m at t = {t_min:.1f} s", (t_min, d_min), textcoords="offset points",
+                xytext=(12, 12), bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
+    ax.set_ylim(0.0, min(top, max(5 * s_m, 1.5 * d_min)) * 1.05)  # S readable: the far field runs off the top
     ax.set_xlabel("t (s)")
     ax.set_ylabel("separation (m)")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.set_title("separation")
+    ax.set_title("separation (the axis ends at 5 S)")
+    _legend_outside(ax)
     fig.tight_layout()
     fig.savefig(out / "separation.png", dpi=110)
     plt.close(fig)
@@ -196,18 +251,39 @@ def write_figures(out: Path, scenario: Scenario, truths: list[VehicleState], com
         ("roll_command.png", "roll_cmd_rad", lim.roll_max_deg, "roll command (deg)"),
         ("pitch_rate_command.png", "pitch_rate_cmd_radps", lim.pitch_rate_max_dps, "pitch-rate command (deg/s)"),
     ):
-        fig, ax = plt.subplots(figsize=(8, 3.5))
+        fig, ax = plt.subplots(figsize=(9, 3.5))
         for vid, cmds in command_series(commands).items():
             ax.plot([c.header.stamp_ns * 1e-9 for c in cmds], [math.degrees(getattr(c, attr)) for c in cmds],
                     label=vid)
         for sign in (1, -1):
-            ax.axhline(sign * limit, linestyle="--", color="k")
+            ax.axhline(sign * limit, linestyle="--", color="k", label="limit" if sign > 0 else None)
         ax.set_xlabel("t (s)")
         ax.set_ylabel(ylabel)
-        ax.legend()
+        _legend_outside(ax)
         fig.tight_layout()
         fig.savefig(out / name, dpi=110)
         plt.close(fig)
+
+
+def format_summary(summary: dict, title: str) -> str:
+    """The human summary of a run (``aca demo``, ``aca up``, ``aca simulate``); ``--json`` prints ``summary``."""
+    s = summary
+    lines = [title,
+             f"  minimum separation {s['min_separation_m']:.1f} m (safety interval {s['separation_minimum_m']:.0f} m)"
+             f" at t = {s['min_separation_t_s']:.1f} s; loss of separation: "
+             f"{'YES' if s['loss_of_separation'] else 'no'}",
+             f"  largest roll command {s['max_abs_roll_cmd_deg']:.1f} deg (limit {s['roll_limit_deg']:.0f}), "
+             f"pitch rate {s['max_abs_pitch_rate_cmd_dps']:.2f} deg/s (limit {s['pitch_rate_limit_dps']:.0f})"]
+    for vid, v in s["vehicles"].items():
+        lines.append(f"  {vid}: time avoiding {v['time_in_mode_s'].get('avoid', 0.0):.1f} s, largest route deviation "
+                     f"{v['max_route_deviation_m']:.0f} m, rejoined route: {'yes' if v['rejoined_route'] else 'NO'}")
+    return "\n".join(lines)
+
+
+def run_ok(summary: dict) -> bool:
+    """No loss of separation, every command within its limits, every equipped vehicle back on its route."""
+    return (not summary["loss_of_separation"] and summary["commands_within_limits"]
+            and all(v["rejoined_route"] for v in summary["vehicles"].values()))
 
 
 def write_report(out: Path, scenario: Scenario, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> dict:

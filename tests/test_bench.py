@@ -25,7 +25,9 @@ def test_bench_core_quick_reports_positive_finite_figures():
         assert positive_finite(report[key]), (key, report[key])
     assert report["quick"] is True
     assert set(report["targets_met"]) == set(report["targets"])
-    assert all(isinstance(v, bool) for v in report["targets_met"].values())
+    met = report["targets_met"]  # quick never reaches N = 1e6: those are not measured, not "false"
+    assert met["detect_pairs_per_s_at_1e6"] is None and met["resolve_pairs_per_s_at_1e6"] is None
+    assert isinstance(met["single_pair_us_max"], bool)
     m = report["machine"]
     assert m["cpu"] and m["python"] and m["numpy"] and m["numba"]
     assert isinstance(m["cores"], int) and m["cores"] >= 1

@@ -167,5 +167,9 @@ def test_garbage_and_truncated_files_give_a_clear_error(tmp_path):
         result = aca("inspect", str(path))
         assert result.returncode == 1 and "Traceback" not in result.stderr
         assert str(path) in result.stderr
+        if path == truncated:
+            assert f"aca inspect {path} --recover OUT.mcap" in result.stderr
         result = aca("replay", str(path), "--in-process")
         assert result.returncode == 2 and "Traceback" not in result.stderr
+        if path == truncated:
+            assert "--recover" in result.stderr

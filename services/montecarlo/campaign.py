@@ -90,6 +90,30 @@ def run(config: CampaignConfig, scheduler: str | None = None, workers: int | Non
     return results, elapsed
 
 
+def _ratio(value, ci) -> str:
+    return "n/a (no unequipped event)" if value is None else f"{value:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def format_report(summary: dict) -> str:
+    """The human summary of :func:`report` (``--json`` writes the dict itself)."""
+    s = summary
+    rate = f", {s['encounters_per_s']:.0f} encounters/s" if s.get("encounters_per_s") else ""
+    lines = [f"{s['encounters']} encounters, seed {s['seed']}{rate}",
+             f"  NMAC: {s['nmac_unequipped']} unequipped, {s['nmac_equipped']} equipped; risk ratio "
+             f"{_ratio(s['risk_ratio'], s['risk_ratio_ci'])} (95 %)",
+             f"  loss of separation: {s['los_unequipped']} unequipped, {s['los_equipped']} equipped; induced "
+             f"{s['induced_los']} ({100 * s['induced_los_rate']:.2f} % of those clear unequipped)",
+             f"  alerts {s['alerts']}, emergency escapes {s['emergencies']}",
+             f"  route: mean deviation {s['route']['mean_deviation_m']:.0f} m (largest "
+             f"{s['route']['max_deviation_m']:.0f}), extra path {s['route']['mean_extra_path_m']:.0f} m (largest "
+             f"{s['route']['max_extra_path_m']:.0f})",
+             "  by class (NMAC unequipped -> equipped, risk ratio):"]
+    for name, c in s["by_class"].items():
+        lines.append(f"    {name:<14} {c['encounters']:>6}  {c['nmac_unequipped']:>4} -> {c['nmac_equipped']:<4} "
+                     f"{_ratio(c['risk_ratio'], c['risk_ratio_ci'])}")
+    return "\n".join(lines)
+
+
 def report(config: CampaignConfig, results: np.ndarray, elapsed_s: float) -> dict:
     out = stats.summary(results)
     out["encounters_per_s"] = results.size / elapsed_s if elapsed_s > 0 else None

@@ -9,7 +9,8 @@ are already in the right layout.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 
 def vectors(a, name: str) -> np.ndarray:

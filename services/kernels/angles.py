@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ._arrays import row_values, vectors
+from .jit import njit
 
 __all__ = [
     "TWO_PI",

@@ -94,10 +94,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from .geometry import INF, detect_row
 from .guidance import guidance_row
+from .jit import njit
 from .multi import many_row
 from .resolution import MODE_EMERGENCY, MODE_NONE, reserve_radius_row, resolve_row
 from .route import route_row

@@ -26,11 +26,11 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from ._arrays import check_limits, clip, limits, params, row_values, same_rows, stride, vectors
 from .angles import velocity_from_row, wrap_pi_row
 from .guidance import G
+from .jit import njit
 
 __all__ = ["PointMassState", "point_mass_step", "point_mass_row", "straight_step"]
 

@@ -39,10 +39,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.extending import intrinsic
 
 from .angles import wrap_pi_row
+from .jit import njit
 
 __all__ = [
     "STATE_DIM",

@@ -13,9 +13,9 @@ of all positions (up to the rounding of the subtraction).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from ._arrays import params, same_rows, stride, vectors
+from .jit import njit
 
 INF = np.inf
 

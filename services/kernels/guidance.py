@@ -39,10 +39,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from ._arrays import check_limits, clip, limits, params, row_values, same_rows, stride, vectors
 from .angles import heading_flight_path_row, wrap_pi_row
+from .jit import njit
 
 __all__ = ["G", "GuidanceCommands", "guidance_commands", "guidance_row"]
 

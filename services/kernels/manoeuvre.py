@@ -47,9 +47,9 @@ import math
 from collections.abc import Iterable, Sequence
 
 import numpy as np
-from numba import njit
 
 from ._arrays import same_rows, vectors
+from .jit import njit
 
 __all__ = [
     "ALONG_TRACK_ACCEL_MPS2",

@@ -115,10 +115,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ._arrays import vectors
 from .geometry import INF, in_cone_row, quadratic_interval
+from .jit import njit
 from .resolution import (
     DEFAULT_SPECIAL_TOL_RAD, MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, _right_of, manoeuvre_plane, resolve_row,
 )

@@ -22,7 +22,8 @@ import math
 import zlib
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 _M0, _M1 = np.uint64(0xD2511F53), np.uint64(0xCD9E8D57)
 _W0, _W1 = np.uint64(0x9E3779B9), np.uint64(0xBB67AE85)

@@ -36,10 +36,10 @@ Choices this module makes (MATH.md asks for them to be documented):
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from ._arrays import params, stride, vectors
 from .geometry import INF, Detection, detect_into, pair_arrays, quadratic_interval
+from .jit import njit
 
 MODE_NONE = 0
 MODE_TANGENT = 1

@@ -44,9 +44,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from ._arrays import check_limits, first_outside, limits, params, same_rows, stride, vectors
+from .jit import njit
 
 __all__ = ["RouteGuidance", "planned_path", "route_desired_velocity", "route_row"]
 

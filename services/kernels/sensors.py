@@ -32,10 +32,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from ._arrays import check_limits, clip, limits, params, row_values, vectors
 from .angles import heading_flight_path_row, velocity_from_row, wrap_pi_row
+from .jit import njit
 from .philox import normals, poisson, uniforms
 
 __all__ = [

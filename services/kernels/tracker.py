@@ -70,13 +70,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ._arrays import check_limits, limits, params
 from .ekf import (
     STATE_DIM, cartesian_init, finite_track, gate_distance, gate_factor, gate_model, gnn_solve,
     measurement_update_ws, polar_init, predict_batch, projected_update, workspace, workspace_of, workspaces,
 )
+from .jit import njit
 
 __all__ = [
     "COASTING", "CONFIRMED", "NO_TARGET", "TENTATIVE", "tracker_params", "tracker_predict", "tracker_prune",

@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from services.kernels.jit import njit
 
 from schemas import Adsb, Cylinder, Radar, Scenario
 from services.avoidance.step import AvoidanceConfig

@@ -1,0 +1,44 @@
+"""``njit`` for the kernels: numba's, compiled once per argument type, never once per constant.
+
+numba types a call from compiled code by its arguments' literal values
+where it can: ``_solve(jac, rhs, 5)`` and ``_solve(jac, rhs, 3)`` become
+two compilations, ``n = 0`` before a loop that counts up types the call
+after it once as ``Literal[int](0)`` and again as ``int64``, and a large
+kernel (the union of cones) is then compiled twice. That was a third of
+the cold first run's compile time. :class:`KernelDispatcher` types such a
+call by the arguments' types instead; the code is the same (integer
+constants only ever fed loop bounds and indices, so no float changes) and
+each kernel is compiled once per signature. A call from Python is typed
+by its values' types already.
+"""
+
+from __future__ import annotations
+
+from numba.core import config, types
+from numba.core.registry import CPUDispatcher
+
+__all__ = ["KernelDispatcher", "njit"]
+
+
+class KernelDispatcher(CPUDispatcher):
+    """A CPU dispatcher that compiles a call from other compiled code for its arguments' unliteral types."""
+
+    def get_call_template(self, args, kws):
+        return super().get_call_template(tuple(types.unliteral(a) for a in args),
+                                         {k: types.unliteral(v) for k, v in kws.items()})
+
+
+def njit(func=None, *, cache: bool = False, **options):
+    """``numba.njit`` (no signatures) with :class:`KernelDispatcher`; ``options`` as numba's
+    (``inline``, ``fastmath``, ...)."""
+
+    def wrap(f):
+        if config.DISABLE_JIT:
+            return f
+        targetoptions = {"nopython": True, "boundscheck": None, **options}
+        dispatcher = KernelDispatcher(py_func=f, locals={}, targetoptions=targetoptions)
+        if cache:
+            dispatcher.enable_caching()
+        return dispatcher
+
+    return wrap if func is None else wrap(func)

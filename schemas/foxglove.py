@@ -44,6 +44,7 @@ __all__ = [
     "CubePrimitive",
     "CylinderPrimitive",
     "Duration",
+    "FrameTransform",
     "KeyValuePair",
     "LinePrimitive",
     "Log",
@@ -325,10 +326,23 @@ class Log(Struct, frozen=True, kw_only=True):
     line: UInt32
 
 
+@_official("foxglove.FrameTransform")
+class FrameTransform(Struct, frozen=True, kw_only=True):
+    """The pose of ``child_frame_id`` in ``parent_frame_id`` at ``timestamp``: the own UAV's frame in
+    ``"enu"``, which the 3D panel's camera follows."""
+
+    timestamp: Timestamp
+    parent_frame_id: str
+    child_frame_id: str
+    translation: Vector3
+    rotation: Quaternion
+
+
 FOXGLOVE_TYPES: tuple[type[Struct], ...] = (
     Timestamp, Duration, Vector3, Point3, Quaternion, Pose, Color, KeyValuePair,
     ArrowPrimitive, CubePrimitive, SpherePrimitive, CylinderPrimitive, LinePrimitive,
     TriangleListPrimitive, TextPrimitive, ModelPrimitive, SceneEntityDeletion, SceneEntity,
-    SceneUpdate, Log,
+    SceneUpdate, Log, FrameTransform,
 )
-"""Every Foxglove Struct defined here; the recorded ones are :class:`SceneUpdate` and :class:`Log`."""
+"""Every Foxglove Struct defined here; the recorded ones are :class:`SceneUpdate`, :class:`Log` and
+:class:`FrameTransform`."""

@@ -19,7 +19,7 @@ from typing import Mapping, NamedTuple
 
 from msgspec import Struct
 
-from schemas.foxglove import Log, SceneUpdate
+from schemas.foxglove import FrameTransform, Log, SceneUpdate
 from schemas.health import Health, SupervisorEvent
 from schemas.messages import (
     AvoidanceCommand,
@@ -138,6 +138,7 @@ TOPICS: Mapping[str, Topic] = MappingProxyType(
             Topic("supervisor", "supervisor", SupervisorEvent, parts=("service",)),
             Topic("viz_scene", "viz/scene", SceneUpdate),
             Topic("viz_log", "viz/log", Log),
+            Topic("viz_tf", "viz/tf", FrameTransform),
         )
     }
 )

@@ -12,10 +12,11 @@ Per equipped vehicle V (``own`` = V, ``all`` = every vehicle)::
     truth[V], tracks[V]          -> conflict[V]   -> assessment[V]
     truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V]
     command[every equipped]      -> sim           -> truth[all] (next tick)
-    truth[all], tracks[V], assessment[V], command[V] -> viz[V] -> viz_scene[V], viz_log[V]
+    truth[all], tracks[V], assessment[V], command[V] -> viz[V] -> viz_scene[V], viz_log[V], viz_tf[V]
 
-``viz`` only watches: nothing waits for it, and ``viz_log`` is published on
-the ticks with an event only (``optional_outputs``).
+``viz`` only watches: nothing waits for it, ``viz_log`` is published on
+the ticks with an event only (``optional_outputs``), and ``viz_tf`` is the
+own UAV's frame, which the Foxglove 3D panel follows.
 
 Each stage keeps the stamp of its inputs, so a node fires when it holds one
 message of every slot for the same stamp (see :mod:`services.runtime.node`).
@@ -160,15 +161,17 @@ def _viz(scenario: Scenario, vehicle: str, **overrides) -> Core:
     cfg = viz.VizConfig.from_scenario(scenario, vehicle, **overrides)
     truth_slots = tuple(Slot("truth", v) for v in cfg.vehicles)
     own_slots = (Slot("tracks", vehicle), Slot("assessment", vehicle), Slot("command", vehicle))
-    scene_slot, log_slot = Slot("viz_scene", vehicle), Slot("viz_log", vehicle)
+    scene_slot, log_slot, tf_slot = Slot("viz_scene", vehicle), Slot("viz_log", vehicle), Slot("viz_tf", vehicle)
+    own_truth = Slot("truth", vehicle)
 
     def step(state, inputs):
         state, scene, log = viz.step(state, [inputs[s] for s in truth_slots], *(inputs[s] for s in own_slots), cfg)
-        # The log first: whoever waits for the scene then has the log of that tick too.
-        return state, ([(log_slot, log)] if log is not None else []) + [(scene_slot, scene)]
+        # The log and the frame first: whoever waits for the scene then has the others of that tick too.
+        return state, (([(log_slot, log)] if log is not None else [])
+                       + [(tf_slot, viz.frame_transform(inputs[own_truth], cfg)), (scene_slot, scene)])
 
     # Live, paced by the commands: every command is drawn (a contingency too), with the freshest of the rest.
-    return Core("viz", vehicle, (*truth_slots, *own_slots), ("viz_scene", "viz_log"), viz.VizState(), step,
+    return Core("viz", vehicle, (*truth_slots, *own_slots), ("viz_scene", "viz_log", "viz_tf"), viz.VizState(), step,
                 optional_outputs=("viz_log",), clock=Slot("command", vehicle))
 
 

@@ -104,10 +104,14 @@ def sample(topic: str, vehicle: str, i: int):
         return SupervisorEvent(header=h, service="conflict", vehicle=vehicle, event=("exited", "restarted")[i % 2],
                                exit_status=-9 * (1 - i % 2), restarts=1, backoff_s=0.5 * (1 - i % 2),
                                wall_ns=1_700_000_000_000_000_000 + i)
-    if topic in ("viz_scene", "viz_log"):  # the Foxglove viz keys: no header, logged at receipt time
+    if topic in ("viz_scene", "viz_log", "viz_tf"):  # the Foxglove viz keys: no header, their own timestamps
         from schemas import foxglove as fg
 
         stamp = fg.Timestamp.from_ns(h.stamp_ns)
+        if topic == "viz_tf":
+            return fg.FrameTransform(timestamp=stamp, parent_frame_id="enu", child_frame_id=vehicle,
+                                     translation=fg.Vector3(x=1.0, y=2.0, z=3.0 + i),
+                                     rotation=fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
         if topic == "viz_log":
             return fg.Log(timestamp=stamp, level=fg.LOG_WARNING, message=f"conflict with t{i}", name="viz",
                           file="", line=0)

@@ -122,7 +122,7 @@ def test_recording_twice_gives_identical_outputs_and_both_replay_identically(tmp
         return {t.removeprefix(ns + "/"): msgs for t, msgs in channels(path).items()}
 
     a, b = (strip(p, ns) for p, ns in zip(paths, namespaces))
-    assert a == b and len(a) == 8  # 2 truths, detections, tracks, assessment, command, scene, log
+    assert a == b and len(a) == 9  # 2 truths, detections, tracks, assessment, command, scene, log, frame
     golden = strip(GOLDEN, "aca")  # and the golden file is what this code records today:
     if GOLDEN_PLATFORM_DIFFERS:  # elsewhere the same within the ulp bound
         assert a.keys() == golden.keys()
@@ -148,7 +148,7 @@ def test_every_golden_message_validates_against_its_channel_schema():
             validators[schema.id].validate(json.loads(message.data))
             seen.add(schema.name)
     assert {"VehicleState", "Detections", "Tracks", "ConflictAssessment", "AvoidanceCommand", "Health",
-            "foxglove.SceneUpdate", "foxglove.Log"} <= seen
+            "foxglove.SceneUpdate", "foxglove.Log", "foxglove.FrameTransform"} <= seen
 
 
 def test_inspect_reports_the_golden_file():

@@ -614,7 +614,7 @@ EXPECTED_KEYS = {
 
 
 def test_registry_contents():
-    assert set(TOPICS) == set(EXPECTED_KEYS) | {"health", "supervisor", "viz_scene", "viz_log"}
+    assert set(TOPICS) == set(EXPECTED_KEYS) | {"health", "supervisor", "viz_scene", "viz_log", "viz_tf"}
     assert {t.type for t in TOPICS.values()} == set(RECORDED_TYPES)
     assert TOPICS["health"].key("uav1", service="avoidance") == "aca/uav1/health/avoidance"
     assert TOPICS["supervisor"].key("world", service="router") == "aca/world/supervisor/router"

@@ -90,7 +90,8 @@ def test_access_control_gives_each_key_to_its_producer_and_each_input_to_its_con
 
     for v in ("east", "north"):
         for topic, service in (("command", "avoidance"), ("detections", "perception"), ("tracks", "estimation"),
-                               ("assessment", "conflict"), ("viz_scene", "viz"), ("viz_log", "viz")):
+                               ("assessment", "conflict"), ("viz_scene", "viz"), ("viz_log", "viz"),
+                               ("viz_tf", "viz")):
             assert producers(key(topic, v, ns)) == {identity(service, v)}, topic
         for service in PER_VEHICLE:
             assert producers(key("health", v, ns, service=service)) == {identity(service, v)}

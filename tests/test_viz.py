@@ -24,7 +24,7 @@ from services.runtime.node import Node
 from services.simulate import Collector, Flight
 from schemas import foxglove as fx
 from services.viz.step import (
-    LOG_TOPIC, SCENE_TOPIC, THREAT_COLORS, VizConfig, VizState, arrow_orientation, step,
+    LOG_TOPIC, SCENE_TOPIC, TF_TOPIC, THREAT_COLORS, VizConfig, VizState, arrow_orientation, frame_transform, step,
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "deploy" / "scenarios"
@@ -33,7 +33,7 @@ ENC = msgspec.json.Encoder()
 # --- the official schemas, from the foxglove-sdk package ---------------------------
 
 _POOL = descriptor_pool.DescriptorPool()
-for _schema in (fg.SceneUpdate.get_schema(), fg.Log.get_schema()):
+for _schema in (fg.SceneUpdate.get_schema(), fg.Log.get_schema(), fg.FrameTransform.get_schema()):
     for _file in descriptor_pb2.FileDescriptorSet.FromString(_schema.data).file:
         try:
             _POOL.FindFileByName(_file.name)
@@ -206,7 +206,7 @@ def test_flight_messages_parse_with_the_official_schema(which, request):
     flight, viz = request.getfixturevalue(which)
     capture = viz["uav2"]
     assert not capture.rejects
-    kinds = {SCENE_TOPIC: "foxglove.SceneUpdate", LOG_TOPIC: "foxglove.Log"}
+    kinds = {SCENE_TOPIC: "foxglove.SceneUpdate", LOG_TOPIC: "foxglove.Log", TF_TOPIC: "foxglove.FrameTransform"}
     for slot, _, payload in capture.outputs_seen:
         assert slot.vehicle == "uav2"
         parsed = parse_official(payload, kinds[slot.topic])
@@ -224,8 +224,9 @@ def test_cylinder_volume_is_drawn_as_a_cylinder_and_parses():
     (cyl,) = track.cylinders
     s, h = scenario.separation.minimum_m, scenario.separation.volume.half_height_m
     assert (cyl.size.x, cyl.size.y, cyl.size.z) == (2 * s, 2 * s, 2 * h)
+    kinds = {SCENE_TOPIC: "foxglove.SceneUpdate", LOG_TOPIC: "foxglove.Log", TF_TOPIC: "foxglove.FrameTransform"}
     for slot, _, payload in capture.outputs_seen[::50]:
-        parse_official(payload, "foxglove.SceneUpdate" if slot.topic == SCENE_TOPIC else "foxglove.Log")
+        parse_official(payload, kinds[slot.topic])
 
 
 def test_paper_scene_shows_own_track_arrows_cpa_and_path(paper):
@@ -470,6 +471,20 @@ def test_arrow_orientation_special_vectors():
     assert rotate_x(arrow_orientation([0.0, 0.0, 2.0])) == pytest.approx([0.0, 0.0, 1.0])
 
 
+def test_frame_transform_puts_the_own_uav_frame_at_its_position_heading_along_its_velocity(paper):
+    flight, viz = paper
+    truths = {(t.vehicle, t.header.stamp_ns): t for t in flight.truths}
+    frames = [m for slot, m, _ in viz["uav2"].outputs_seen if slot.topic == TF_TOPIC]
+    assert len(frames) == len(scenes(viz["uav2"]))  # one per tick, with the scene
+    for tf in frames[::40]:
+        own = truths[("uav2", ns(tf.timestamp))]
+        assert (tf.parent_frame_id, tf.child_frame_id) == ("enu", "uav2")
+        assert (tf.translation.x, tf.translation.y, tf.translation.z) == tuple(own.position)
+        assert tf.rotation == arrow_orientation(own.velocity)
+    last = truths[("uav2", ns(frames[-1].timestamp))]
+    assert frame_transform(last, VizConfig.from_scenario(flight.scenario, "uav2")) == frames[-1]
+
+
 # --- the Foxglove layout --------------------------------------------------------
 
 LAYOUT = Path(__file__).resolve().parents[1] / "deploy" / "foxglove" / "layout.json"
@@ -503,7 +518,10 @@ def test_layout_panels_topics_and_plot_paths():
     assert sorted(mosaic_leaves(layout["layout"])) == sorted(layout["configById"])
     panels = {pid.split("!")[0]: cfg for pid, cfg in layout["configById"].items()}
     three_d = panels["3D"]
-    assert three_d["followTf"] == "enu" and list(three_d["topics"]) == ["aca/uav2/viz/scene"]
+    # The camera follows the own UAV's frame, which viz_tf publishes in the scene's frame.
+    assert three_d["followTf"] == "uav2" and three_d["followMode"] == "follow-position"
+    assert set(three_d["topics"]) == {"aca/uav2/viz/scene", "aca/uav2/viz/tf"}
+    assert split_key("aca/uav2/viz/tf").topic.type is fx.FrameTransform
     assert panels["RosOut"]["topicToRender"] == "aca/uav2/viz/log"
     plotted = [p["value"] for pid, cfg in layout["configById"].items() if pid.startswith("Plot!")
                for p in cfg["paths"]]

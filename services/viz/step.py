@@ -68,7 +68,8 @@ from schemas import (
 from services.kernels.route import planned_path
 from schemas.foxglove import (
     DELETE_MATCHING_ID, LINE_LIST, LINE_STRIP, LOG_ERROR, LOG_INFO, LOG_WARNING, ArrowPrimitive,
-    Color, CylinderPrimitive, Duration, KeyValuePair, LinePrimitive, Log, Point3, Pose, Quaternion,
+    Color, CylinderPrimitive, Duration, FrameTransform, KeyValuePair, LinePrimitive, Log, Point3, Pose,
+    Quaternion,
     SceneEntity, SceneEntityDeletion, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp,
     Vector3,
 )
@@ -80,7 +81,9 @@ __all__ = [
     "THREAT_COLORS",
     "VizConfig",
     "VizState",
+    "TF_TOPIC",
     "arrow_orientation",
+    "frame_transform",
     "step",
 ]
 
@@ -88,6 +91,8 @@ SCENE_TOPIC = "viz_scene"
 """Registry name of ``<ns>/<vehicle>/viz/scene`` (type :class:`SceneUpdate`)."""
 LOG_TOPIC = "viz_log"
 """Registry name of ``<ns>/<vehicle>/viz/log`` (type :class:`Log`)."""
+TF_TOPIC = "viz_tf"
+"""Registry name of ``<ns>/<vehicle>/viz/tf`` (type :class:`FrameTransform`)."""
 FRAME_ID = "enu"
 
 THREAT_COLORS: tuple[tuple[float, float, float], ...] = (
@@ -308,6 +313,14 @@ def _events(state: VizState, command: AvoidanceCommand, assessed: dict):
         if level > 0 and (a.threat_level >= THREAT_CONFLICT or command.mode != "nominal"):
             alerted[track_id] = level
     return events, alerted
+
+
+def frame_transform(own: VehicleState, config: VizConfig) -> FrameTransform:
+    """The own UAV's frame (``config.vehicle``: x along its velocity) in the scene frame, for the 3D panel's
+    follow mode: the camera stays on the UAV however far the route goes."""
+    return FrameTransform(timestamp=Timestamp.from_ns(own.header.stamp_ns), parent_frame_id=config.frame_id,
+                          child_frame_id=config.vehicle, translation=_v3(own.position),
+                          rotation=arrow_orientation(own.velocity))
 
 
 def step(state: VizState, truths: list[VehicleState], tracks: Tracks, assessment: ConflictAssessment,

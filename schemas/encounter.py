@@ -16,7 +16,7 @@ from typing import Annotated
 import msgspec
 from msgspec import UNSET, Meta, Struct, UnsetType
 
-from schemas.scenario import Sphere, Volume
+from uav_aca.schemas.scenario import Sphere, Volume
 
 __all__ = [
     "Encounter",

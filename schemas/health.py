@@ -11,7 +11,7 @@ from typing import Annotated
 
 from msgspec import Meta, Struct
 
-from schemas.messages import Header
+from uav_aca.schemas.messages import Header
 
 __all__ = ["SUPERVISOR_EVENTS", "Health", "RejectCount", "SupervisorEvent"]
 

@@ -15,9 +15,9 @@ from typing import Any
 
 import msgspec
 
-from schemas.encounter import Encounter
-from schemas.topics import RECORDED_TYPES
-from schemas.scenario import Scenario
+from uav_aca.schemas.encounter import Encounter
+from uav_aca.schemas.topics import RECORDED_TYPES
+from uav_aca.schemas.scenario import Scenario
 
 __all__ = [
     "INPUT_TYPES",

@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 from msgspec import Meta, Struct
 
-from schemas.topics import validate_chunk
+from uav_aca.schemas.topics import validate_chunk
 
 __all__ = [
     "Adsb",

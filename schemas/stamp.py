@@ -9,7 +9,7 @@ matching of outputs, the pipeline benchmark's latency.
 from msgspec import DecodeError, Struct, ValidationError
 from msgspec.json import Decoder
 
-from schemas.messages import Header
+from uav_aca.schemas.messages import Header
 
 __all__ = ["stamp_of"]
 

@@ -19,9 +19,9 @@ from typing import Mapping, NamedTuple
 
 from msgspec import Struct
 
-from schemas.foxglove import FrameTransform, Log, SceneUpdate
-from schemas.health import Health, SupervisorEvent
-from schemas.messages import (
+from uav_aca.schemas.foxglove import FrameTransform, Log, SceneUpdate
+from uav_aca.schemas.health import Health, SupervisorEvent
+from uav_aca.schemas.messages import (
     AvoidanceCommand,
     ConflictAssessment,
     Detections,

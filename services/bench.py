@@ -41,9 +41,9 @@ from typing import Callable
 import numba
 import numpy as np
 
-from services.kernels.geometry import detect
-from services.kernels.resolution import detect_and_resolve
-from services.provenance import blas, cpu_model
+from uav_aca.services.kernels.geometry import detect
+from uav_aca.services.kernels.resolution import detect_and_resolve
+from uav_aca.services.provenance import blas, cpu_model
 
 __all__ = ["TARGETS", "bench_core", "make_mix", "numpy_detect"]
 

@@ -34,12 +34,12 @@ from pathlib import Path
 
 import msgspec
 
-from schemas import Health, load_scenario, stamp_of, wildcard
-from services.graph import PIPELINE, make_core
-from services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
-from services.runtime.node import Node
-from services.runtime.serve import install_stop_handlers, wait_until_up
-from services.runtime.zenoh_bus import ZenohBus
+from uav_aca.schemas import Health, load_scenario, stamp_of, wildcard
+from uav_aca.services.graph import PIPELINE, make_core
+from uav_aca.services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
+from uav_aca.services.runtime.node import Node
+from uav_aca.services.runtime.serve import install_stop_handlers, wait_until_up
+from uav_aca.services.runtime.zenoh_bus import ZenohBus
 
 SCENARIO = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "paper.toml"
 RELAYS = 4
@@ -178,7 +178,7 @@ class _Relays:
     def __init__(self, endpoint: str, bus: ZenohBus, payload: bytes, log_dir: Path):
         namespace = f"bench/{uuid.uuid4().hex[:8]}"
         self.hop = [f"{namespace}/relay/{i}" for i in range(RELAYS + 1)]
-        self.children = [spawn(f"relay-{i}", [sys.executable, "-m", "services.bench_pipeline", "relay",
+        self.children = [spawn(f"relay-{i}", [sys.executable, "-m", "uav_aca.services.bench_pipeline", "relay",
                                               self.hop[i], self.hop[i + 1], endpoint], log_dir)
                          for i in range(RELAYS)]
         self.bus, self.payload, self.got = bus, payload, threading.Event()

@@ -18,7 +18,7 @@ def scenarios_dir() -> Path:
 
 
 def _load(path: str):
-    from schemas import ScenarioError, load_scenario
+    from uav_aca.schemas import ScenarioError, load_scenario
 
     try:
         return load_scenario(Path(path))
@@ -27,7 +27,7 @@ def _load(path: str):
 
 
 def cmd_schemas(args) -> int:
-    from schemas import write_schemas
+    from uav_aca.schemas import write_schemas
 
     for path in write_schemas(Path(args.dir)):
         print(path)
@@ -35,7 +35,7 @@ def cmd_schemas(args) -> int:
 
 
 def cmd_encounters(args) -> int:
-    from services.encounters import run
+    from uav_aca.services.encounters import run
 
     if args.file == "-":
         return run(sys.stdin.buffer, sys.stdout.buffer)
@@ -44,15 +44,15 @@ def cmd_encounters(args) -> int:
 
 
 def _fly_and_report(scenario, out: Path) -> dict:
-    from services.report import write_report
-    from services.simulate import fly
+    from uav_aca.services.report import write_report
+    from uav_aca.services.simulate import fly
 
     flight = fly(scenario)
     return write_report(out, scenario, flight.truths, flight.consumed_commands())
 
 
 def _print_summary(summary: dict, title: str, out: Path, as_json: bool) -> None:
-    from services.report import format_summary
+    from uav_aca.services.report import format_summary
 
     if as_json:
         print(json.dumps(summary, indent=2))
@@ -70,8 +70,8 @@ def cmd_simulate(args) -> int:
 
 def cmd_demo(args) -> int:
     """The paper's encounter with the noisy radar, every service its own process over Zenoh."""
-    from services.launch import LaunchError, up
-    from services.report import write_report
+    from uav_aca.services.launch import LaunchError, up
+    from uav_aca.services.report import write_report
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -88,8 +88,8 @@ def cmd_demo(args) -> int:
         print(f"aca demo: FAILED: {exc}", file=sys.stderr)
         return 1
     s = write_report(out, flight.scenario, flight.truths, flight.consumed_commands())
-    from services.graph import instances
-    from services.report import format_summary, run_ok
+    from uav_aca.services.graph import instances
+    from uav_aca.services.report import format_summary, run_ok
 
     processes = len(instances(flight.scenario)) + 2  # and a router and the recorder
     print(format_summary(s, f"paper encounter, noisy radar, {len(flight.truths) // len(flight.scenario.vehicles)} "
@@ -103,7 +103,7 @@ def cmd_demo(args) -> int:
 def _zenoh_config(args):
     """The --zenoh file as written, else a client of the router at --connect (default: local);
     with --listen, a peer listening there (peers then also talk directly)."""
-    from services.runtime.zenoh_bus import DEFAULT_ROUTER, zenoh_config
+    from uav_aca.services.runtime.zenoh_bus import DEFAULT_ROUTER, zenoh_config
 
     connect = [args.connect] if args.connect else (None if args.zenoh else [DEFAULT_ROUTER])
     mode = "peer" if args.listen else (None if args.zenoh else "client")
@@ -114,14 +114,14 @@ def cmd_service(args) -> int:
     """One service of one vehicle in this process, until SIGINT/SIGTERM (the sim: until its last tick)."""
     import threading
 
-    from services.graph import WORLD, instances, make_core
-    from services.runtime.serve import install_stop_handlers, serve
-    from services.runtime.zenoh_bus import ZenohBus
+    from uav_aca.services.graph import WORLD, instances, make_core
+    from uav_aca.services.runtime.serve import install_stop_handlers, serve
+    from uav_aca.services.runtime.zenoh_bus import ZenohBus
 
     stop = threading.Event()
     install_stop_handlers(stop)
     if args.name == "recorder":
-        from services.recorder import record
+        from uav_aca.services.recorder import record
 
         if not args.out:
             sys.exit("aca service recorder: --out FILE.mcap is required")
@@ -139,7 +139,7 @@ def cmd_service(args) -> int:
     wait_for = set(instances(scenario)) - {("sim", WORLD)} if args.name == "sim" else set()
     if args.name == "sim" and args.wait_recorder:
         wait_for.add(("recorder", WORLD))
-    from services.provenance import package_versions, scenario_digest
+    from uav_aca.services.provenance import package_versions, scenario_digest
 
     banner = (f"uav-aca {package_versions()['uav-aca']}, scenario {scenario.name!r} "
               f"(sha256 {scenario_digest(scenario)}), pid {os.getpid()}")
@@ -153,8 +153,8 @@ def cmd_router(args) -> int:
 
     import zenoh
 
-    from services.runtime.serve import install_stop_handlers
-    from services.runtime.zenoh_bus import DEFAULT_ROUTER, zenoh_config
+    from uav_aca.services.runtime.serve import install_stop_handlers
+    from uav_aca.services.runtime.zenoh_bus import DEFAULT_ROUTER, zenoh_config
 
     stop = threading.Event()
     install_stop_handlers(stop)
@@ -172,8 +172,8 @@ def cmd_router(args) -> int:
 
 
 def cmd_up(args) -> int:
-    from services.launch import LaunchError, RestartPolicy, up
-    from services.report import write_report
+    from uav_aca.services.launch import LaunchError, RestartPolicy, up
+    from uav_aca.services.report import write_report
 
     try:
         flight = up(args.scenario, connect=args.connect, namespace=args.namespace, realtime=args.realtime,
@@ -193,8 +193,8 @@ def cmd_up(args) -> int:
 
 def cmd_certs(args) -> int:
     """A development CA and one certificate per service identity; with a scenario, the secured configs too."""
-    from services.graph import equipped
-    from services.secure import identities, make_certs, write_bundle
+    from uav_aca.services.graph import equipped
+    from uav_aca.services.secure import identities, make_certs, write_bundle
 
     scenario = _load(args.scenario) if args.scenario else None
     vehicles = equipped(scenario) if scenario else args.vehicles
@@ -215,9 +215,9 @@ def cmd_view(args) -> int:
     """A running namespace, live in the Foxglove app (Foxglove WebSocket protocol)."""
     import threading
 
-    from services.runtime.serve import install_stop_handlers
-    from services.runtime.zenoh_bus import ZenohBus
-    from services.view import view
+    from uav_aca.services.runtime.serve import install_stop_handlers
+    from uav_aca.services.runtime.zenoh_bus import ZenohBus
+    from uav_aca.services.view import view
 
     stop = threading.Event()
     install_stop_handlers(stop)
@@ -226,8 +226,8 @@ def cmd_view(args) -> int:
 
 def cmd_fuzz(args) -> int:
     """Malformed messages on every key the services of a running stack subscribe to; exit 0 iff each counted them."""
-    from services.fuzz import Fuzzer
-    from services.runtime.zenoh_bus import ZenohBus
+    from uav_aca.services.fuzz import Fuzzer
+    from uav_aca.services.runtime.zenoh_bus import ZenohBus
 
     scenario = _load(args.scenario)
     bus = ZenohBus(_zenoh_config(args))
@@ -254,7 +254,7 @@ def cmd_fuzz(args) -> int:
 
 def cmd_inspect(args) -> int:
     """Channels, schemas, counts, time span and metadata of a recording; or rebuild a damaged one."""
-    from services.inspect import RecordingError, format_table, inspect, recover
+    from uav_aca.services.inspect import RecordingError, format_table, inspect, recover
 
     try:
         if args.recover:
@@ -270,7 +270,7 @@ def cmd_inspect(args) -> int:
 
 def cmd_replay(args) -> int:
     """Rerun a recording's services from a stage and classify every output: identical, within ulps, diverged."""
-    from services.replay import ReplayError, replay
+    from uav_aca.services.replay import ReplayError, replay
 
     overrides = [o for item in args.config or [] for o in item.split(",") if o]
     try:
@@ -302,10 +302,10 @@ def cmd_replay(args) -> int:
 
 def cmd_bench(args) -> int:
     """One benchmark, or every one in one run and one JSON object (each figure beside its floor)."""
-    from services.bench import bench_core
-    from services.bench_pipeline import bench_pipeline
-    from services.montecarlo.bench import bench_montecarlo
-    from services.recorder import bench_recorder
+    from uav_aca.services.bench import bench_core
+    from uav_aca.services.bench_pipeline import bench_pipeline
+    from uav_aca.services.montecarlo.bench import bench_montecarlo
+    from uav_aca.services.recorder import bench_recorder
 
     suites = {
         "core": lambda: bench_core(quick=args.quick),
@@ -326,8 +326,8 @@ def cmd_montecarlo(args) -> int:
     """A campaign of generated encounters, flown unequipped and equipped; the risk ratio and what it cost."""
     import msgspec
 
-    from schemas import SensorModel
-    from services.montecarlo import campaign, generator
+    from uav_aca.schemas import SensorModel
+    from uav_aca.services.montecarlo import campaign, generator
 
     encounters = msgspec.structs.replace(
         generator.GeneratorConfig(), sensors=msgspec.convert({"kind": args.sensors}, SensorModel),
@@ -349,7 +349,7 @@ def cmd_montecarlo(args) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    from services.provenance import ULP_BOUND
+    from uav_aca.services.provenance import ULP_BOUND
 
     p = argparse.ArgumentParser(prog="aca", description="UAV detect-and-avoid against non-cooperative intruders.")
     sub = p.add_subparsers(dest="verb", required=True)

@@ -50,11 +50,11 @@ import msgspec
 import numpy as np
 from msgspec import UNSET, Struct
 
-from schemas.encounter import EncounterError, decode_encounter
-from schemas.scenario import Cylinder, ReserveDesign
-from services.kernels.geometry import detect
-from services.kernels.multi import resolve_many_batch
-from services.kernels.resolution import MODE_NAMES, detect_and_resolve, reserve_radius
+from uav_aca.schemas.encounter import EncounterError, decode_encounter
+from uav_aca.schemas.scenario import Cylinder, ReserveDesign
+from uav_aca.services.kernels.geometry import detect
+from uav_aca.services.kernels.multi import resolve_many_batch
+from uav_aca.services.kernels.resolution import MODE_NAMES, detect_and_resolve, reserve_radius
 
 __all__ = [
     "DEFAULT_CHUNK_LINES",

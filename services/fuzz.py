@@ -33,9 +33,9 @@ from typing import Any, Iterator
 import msgspec
 import numpy as np
 
-from schemas import TOPICS, Health, Scenario, all_keys, key, split_key, stamp_of
-from services.graph import WORLD, instances, make_core
-from services.runtime.node import MAX_STAMP_JUMP_NS, Reject, future_reason, screen, stale_reason
+from uav_aca.schemas import TOPICS, Health, Scenario, all_keys, key, split_key, stamp_of
+from uav_aca.services.graph import WORLD, instances, make_core
+from uav_aca.services.runtime.node import MAX_STAMP_JUMP_NS, Reject, future_reason, screen, stale_reason
 
 __all__ = ["KINDS", "Fuzzer", "make_case"]
 

@@ -27,13 +27,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from schemas import Scenario
-from services.avoidance import step as avoidance
-from services.conflict import step as conflict
-from services.estimation import step as estimation
-from services.perception import step as perception
-from services.sim import step as sim
-from services.viz import step as viz
+from uav_aca.schemas import Scenario
+from uav_aca.services.avoidance import step as avoidance
+from uav_aca.services.conflict import step as conflict
+from uav_aca.services.estimation import step as estimation
+from uav_aca.services.perception import step as perception
+from uav_aca.services.sim import step as sim
+from uav_aca.services.viz import step as viz
 
 WORLD = "world"
 """The vehicle chunk of services that belong to no vehicle (the sim)."""

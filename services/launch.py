@@ -34,12 +34,12 @@ from typing import Callable
 
 import msgspec
 
-from schemas import Header, Health, SupervisorEvent, key, load_scenario, split_key, wildcard
-from services.graph import PIPELINE, WORLD, instances
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
-from services.secure import LAUNCHER, RECORDER, SecureRun, identity
-from services.simulate import Collector, Flight
-from services.warmup import warm
+from uav_aca.schemas import Header, Health, SupervisorEvent, key, load_scenario, split_key, wildcard
+from uav_aca.services.graph import PIPELINE, WORLD, instances
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.services.secure import LAUNCHER, RECORDER, SecureRun, identity
+from uav_aca.services.simulate import Collector, Flight
+from uav_aca.services.warmup import warm
 
 STARTUP_TIMEOUT_S = 180.0
 STOP_TIMEOUT_S = 10.0
@@ -91,7 +91,7 @@ def start_router(log_dir: Path, children: list, secure: SecureRun | None = None)
 
 def aca(*args: str) -> list[str]:
     """The command line of an `aca` verb in a child process (the same interpreter)."""
-    return [sys.executable, "-m", "services.cli", *args]
+    return [sys.executable, "-m", "uav_aca.services.cli", *args]
 
 
 @dataclass

@@ -32,10 +32,10 @@ from pathlib import Path
 
 import msgspec
 
-from schemas import Scenario, key, split_key, stamp_of
-from services.graph import Core, instances, make_core
-from services.provenance import ULP_BOUND, numerics_differ, platform_facts
-from services.recorder.writer import PLATFORM_METADATA
+from uav_aca.schemas import Scenario, key, split_key, stamp_of
+from uav_aca.services.graph import Core, instances, make_core
+from uav_aca.services.provenance import ULP_BOUND, numerics_differ, platform_facts
+from uav_aca.services.recorder.writer import PLATFORM_METADATA
 
 STAGES = ("truth", "detections", "tracks", "assessment")
 PACE_TIMEOUT_S = 30.0
@@ -272,7 +272,7 @@ def replay(path: str | Path, *, stage: str = "truth", overrides: list[str] = (),
     rec = Recording.read(path)
     scenario = apply_overrides(rec.scenario_text, list(overrides))
     if not in_process:
-        from services.warmup import warm
+        from uav_aca.services.warmup import warm
 
         warm(scenario, log or sys.stderr, prefix="aca replay")
     cores, fed = rerun_instances(scenario, stage)
@@ -310,7 +310,7 @@ def _write_replay(path, rec: Recording, inputs, replayed: _Outputs, overrides: l
     Keys are those of the original namespace, so the file reads, inspects and
     replays like the original.
     """
-    from services.recorder import RecordingWriter
+    from uav_aca.services.recorder import RecordingWriter
 
     by_stamp: dict[int, list[tuple[str, str, int]]] = {}
     for ident in replayed.order:
@@ -339,8 +339,8 @@ def _feed(publish, inputs, expected, replayed, namespace, wait) -> None:
 
 
 def _run_in_process(scenario, cores, inputs, produced, expected, replayed, namespace) -> None:
-    from services.runtime.bus import MemoryBus
-    from services.runtime.node import Node
+    from uav_aca.services.runtime.bus import MemoryBus
+    from uav_aca.services.runtime.node import Node
 
     bus = MemoryBus()
     for t, v in sorted(produced):
@@ -358,9 +358,9 @@ def _run_in_process(scenario, cores, inputs, produced, expected, replayed, names
 def _run_distributed(scenario, cores, inputs, produced, expected, replayed, namespace) -> None:
     import tempfile
 
-    from services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
-    from services.runtime.serve import wait_until_up
-    from services.runtime.zenoh_bus import ZenohBus
+    from uav_aca.services.launch import aca, loopback_endpoint, peer_config, spawn, start_router, stop_all
+    from uav_aca.services.runtime.serve import wait_until_up
+    from uav_aca.services.runtime.zenoh_bus import ZenohBus
 
     log_dir = Path(tempfile.mkdtemp(prefix="aca-replay-"))
     scenario_path = log_dir / "scenario.json"

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas import AvoidanceCommand, Cylinder, Scenario, VehicleState
-from services.kernels.route import planned_path
+from uav_aca.schemas import AvoidanceCommand, Cylinder, Scenario, VehicleState
+from uav_aca.services.kernels.route import planned_path
 
 FIGURES = ("trajectory.png", "separation.png", "roll_command.png", "pitch_rate_command.png")
 

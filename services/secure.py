@@ -50,9 +50,9 @@ from pathlib import Path
 
 import zenoh
 
-from schemas import Scenario, all_keys, key, wildcard
-from services.graph import PER_VEHICLE, WORLD, equipped, instances, make_core
-from services.simulate import Collector
+from uav_aca.schemas import Scenario, all_keys, key, wildcard
+from uav_aca.services.graph import PER_VEHICLE, WORLD, equipped, instances, make_core
+from uav_aca.services.simulate import Collector
 
 ROUTER, LAUNCHER, RECORDER, VIEWER = "router", "launcher", "recorder", "viewer"
 CA = "ca"

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from schemas import TOPICS, AvoidanceCommand, ConflictAssessment, Scenario, VehicleState, split_key, wildcard
-from services.graph import instances, make_core
-from services.runtime.bus import MemoryBus
-from services.runtime.node import MAX_STAMP_JUMP_NS, Node, Reject, screen
+from uav_aca.schemas import TOPICS, AvoidanceCommand, ConflictAssessment, Scenario, VehicleState, split_key, wildcard
+from uav_aca.services.graph import instances, make_core
+from uav_aca.services.runtime.bus import MemoryBus
+from uav_aca.services.runtime.node import MAX_STAMP_JUMP_NS, Node, Reject, screen
 
 NAMESPACE = "aca"
 

@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 
-from schemas import all_keys, foxglove_schema, split_key, stamp_of
+from uav_aca.schemas import all_keys, foxglove_schema, split_key, stamp_of
 
 
 def view(bus, namespace: str, *, host: str = "127.0.0.1", port: int = 8765, stop: threading.Event,

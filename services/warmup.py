@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import msgspec
 
-from schemas import Scenario
-from services.kernels import cache_location
-from services.runtime.compiled import CompileMeter
+from uav_aca.schemas import Scenario
+from uav_aca.services.kernels import cache_location
+from uav_aca.services.runtime.compiled import CompileMeter
 
 WARMUP_S = 1.0
 """Scenario time flown to reach every kernel the services call."""
@@ -38,7 +38,7 @@ class Warmup:
 
 def warm(scenario: Scenario, log=sys.stderr, prefix: str = "aca") -> Warmup:
     """Fly the first :data:`WARMUP_S` of ``scenario`` in-process; one line on ``log`` if anything compiles."""
-    from services.simulate import fly
+    from uav_aca.services.simulate import fly
 
     short = msgspec.structs.replace(scenario, duration_s=min(scenario.duration_s, max(WARMUP_S, scenario.dt_s)))
 

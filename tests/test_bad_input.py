@@ -5,9 +5,9 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from schemas import Assessment, ConflictAssessment, Header, Track, Tracks, VehicleState, first_invalid, load_scenario
-from schemas.validate import BOUNDS
-from services.avoidance import step as avoidance
+from uav_aca.schemas import Assessment, ConflictAssessment, Header, Track, Tracks, VehicleState, first_invalid, load_scenario
+from uav_aca.schemas.validate import BOUNDS
+from uav_aca.services.avoidance import step as avoidance
 
 SCENARIO = load_scenario("""
 name = "fuzz"

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from services.bench import bench_core, make_mix, numpy_detect
-from services.kernels.geometry import detect
+from uav_aca.services.bench import bench_core, make_mix, numpy_detect
+from uav_aca.services.kernels.geometry import detect
 
 
 def positive_finite(x):
@@ -54,7 +54,7 @@ def test_numpy_baseline_agrees_with_the_kernel():
 
 @pytest.mark.timeout(300)
 def test_bench_montecarlo_reports_rates_and_the_services_agree():
-    from services.montecarlo.bench import bench_montecarlo
+    from uav_aca.services.montecarlo.bench import bench_montecarlo
 
     report = bench_montecarlo(n=8, n_single=2, n_services=1)
     for key in ("encounters_per_s", "single_process_encounters_per_s", "services_encounters_per_s"):
@@ -65,7 +65,7 @@ def test_bench_montecarlo_reports_rates_and_the_services_agree():
 
 @pytest.mark.timeout(240)
 def test_bench_pipeline_reports_latency_rate_and_where_the_cpu_goes():
-    from services.bench_pipeline import bench_pipeline
+    from uav_aca.services.bench_pipeline import bench_pipeline
 
     report = bench_pipeline(ticks=90, blocks=3)
     json.dumps(report)

@@ -10,10 +10,10 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from schemas import Header, Health, key
-from services.kernels import cache_dir
-from services.launch import Child, HealthWatch
-from services.runtime.bus import MemoryBus
+from uav_aca.schemas import Header, Health, key
+from uav_aca.services.kernels import cache_dir
+from uav_aca.services.launch import Child, HealthWatch
+from uav_aca.services.runtime.bus import MemoryBus
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "deploy" / "scenarios").glob("*.toml"))
@@ -22,15 +22,15 @@ COVERAGE = textwrap.dedent("""
     import importlib, json, pkgutil, sys
     from pathlib import Path
     from numba.core.registry import CPUDispatcher
-    import services.kernels as K
-    from schemas import load_scenario
-    from services.simulate import fly
-    from services.warmup import warm
+    import uav_aca.services.kernels as K
+    from uav_aca.schemas import load_scenario
+    from uav_aca.services.simulate import fly
+    from uav_aca.services.warmup import warm
 
     def signatures():
         out = set()
         for m in pkgutil.iter_modules(K.__path__):
-            mod = importlib.import_module("services.kernels." + m.name)
+            mod = importlib.import_module("uav_aca.services.kernels." + m.name)
             for name, f in vars(mod).items():
                 if isinstance(f, CPUDispatcher):
                     out |= {f"{m.name}.{name}{s}" for s in f.signatures}
@@ -74,7 +74,7 @@ def test_kernels_import_and_cache_with_an_unusable_home(tmp_path):
     """HOME unusable, NUMBA_CACHE_DIR unset: where the package dir is writable numba uses it, and the
     process never fails to import a kernel."""
     env = {"PATH": "/usr/bin:/bin", "HOME": "/nonexistent", "PYTHONPATH": str(ROOT)}
-    code = ("import os, services.kernels.geometry as g, numpy as np; from services.kernels import cache_location;"
+    code = ("import os, uav_aca.services.kernels.geometry as g, numpy as np; from uav_aca.services.kernels import cache_location;"
             "g.detect(np.zeros((1, 3)), np.ones((1, 3)), np.full((1, 3), 100.0), np.zeros((1, 3)), 10.0, 60.0);"
             "print(cache_location())")
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env,
@@ -105,9 +105,9 @@ def test_a_stalled_run_names_the_service_it_waits_for_and_its_log(tmp_path):
 
 
 def test_the_warm_up_says_once_that_it_compiles_and_how_long_it_took():
-    from schemas import load_scenario
-    from services.runtime.compiled import CompileMeter
-    from services.warmup import warm
+    from uav_aca.schemas import load_scenario
+    from uav_aca.services.runtime.compiled import CompileMeter
+    from uav_aca.services.warmup import warm
 
     log = io.StringIO()
     first = []

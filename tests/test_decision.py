@@ -10,24 +10,24 @@ from hypothesis import strategies as st
 from msgspec import UNSET
 from numba import njit
 
-import schemas
-from schemas import (
+from uav_aca import schemas
+from uav_aca.schemas import (
     TOPICS, Assessment, ConflictAssessment, Header, Track, Tracks, VehicleState, key, load_scenario, wildcard,
 )
-from schemas.foxglove import LOG_ERROR
-from services.avoidance import step as avoidance
-from services.conflict import step as conflict
-from services.graph import make_core
-from services.kernels import decision
-from services.kernels.decision import (
+from uav_aca.schemas.foxglove import LOG_ERROR
+from uav_aca.services.avoidance import step as avoidance
+from uav_aca.services.conflict import step as conflict
+from uav_aca.services.graph import make_core
+from uav_aca.services.kernels import decision
+from uav_aca.services.kernels.decision import (
     A_CONFLICT, A_RANGE, A_RESERVE, A_THREAT, A_T_CPA, A_T_IN, A_T_OUT, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL,
     O_SPEED, O_V, O_WP, OUT, assess_tracks, avoid_tick, initial_state,
 )
-from services.kernels.geometry import detect
-from services.kernels.resolution import reserve_radius
-from services.runtime.bus import MemoryBus
-from services.runtime.node import Node
-from services.sim import step as sim
+from uav_aca.services.kernels.geometry import detect
+from uav_aca.services.kernels.resolution import reserve_radius
+from uav_aca.services.runtime.bus import MemoryBus
+from uav_aca.services.runtime.node import Node
+from uav_aca.services.sim import step as sim
 
 SCENARIO = load_scenario("""
 name = "decision"

@@ -21,7 +21,7 @@ SCENARIOS = ROOT / "deploy" / "scenarios"
 
 
 def aca(*args):
-    return [sys.executable, "-m", "services.cli", *args]
+    return [sys.executable, "-m", "uav_aca.services.cli", *args]
 
 
 def namespace():

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from services.kernels.angles import velocity_from
-from services.kernels.dynamics import point_mass_step, straight_step
-from services.kernels.guidance import G
+from uav_aca.services.kernels.angles import velocity_from
+from uav_aca.services.kernels.dynamics import point_mass_step, straight_step
+from uav_aca.services.kernels.guidance import G
 
 DEG = math.pi / 180.0
 RMAX = 30 * DEG

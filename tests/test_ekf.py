@@ -6,7 +6,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from services.kernels import ekf
+from uav_aca.services.kernels import ekf
 
 RNG_SEED = 20261212
 

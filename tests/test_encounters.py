@@ -13,10 +13,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from schemas.encounter import EncounterError, decode_encounter
-from services import encounters
-from services.encounters import process_lines, run
-from services.kernels.resolution import detect_and_resolve, reserve_radius
+from uav_aca.schemas.encounter import EncounterError, decode_encounter
+from uav_aca.services import encounters
+from uav_aca.services.encounters import process_lines, run
+from uav_aca.services.kernels.resolution import detect_and_resolve, reserve_radius
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -250,7 +250,7 @@ def test_subprocess_100k_lines(tmp_path):
     path = tmp_path / "in.jsonl"
     with path.open("wb") as f:
         f.writelines(generated_lines(100_000))
-    code = "import sys; from services.encounters import run; sys.exit(run(sys.stdin.buffer, sys.stdout.buffer))"
+    code = "import sys; from uav_aca.services.encounters import run; sys.exit(run(sys.stdin.buffer, sys.stdout.buffer))"
     with path.open("rb") as stdin:
         proc = subprocess.run([sys.executable, "-c", code], stdin=stdin, capture_output=True,
                               cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
@@ -339,8 +339,8 @@ def test_single_intruder_lines_keep_their_exact_output():
 
 
 def test_multi_intruder_line_clears_every_cone_and_reports_each_intruder():
-    from services.kernels.multi import resolve_many
-    from services.kernels.geometry import detect, in_collision_cone
+    from uav_aca.services.kernels.multi import resolve_many
+    from uav_aca.services.kernels.geometry import detect, in_collision_cone
 
     rc, out, raw = tool(multi("two", intruders=[HEAD_ON, FROM_RIGHT], reserve_m=200.0, look=120.0))
     assert rc == 0
@@ -411,7 +411,7 @@ def test_malformed_intruders_give_an_error_line_naming_the_field(line, needle, e
 
 
 def test_multi_lines_across_chunks_match_the_batched_kernel():
-    from services.kernels.multi import resolve_many
+    from uav_aca.services.kernels.multi import resolve_many
 
     rng = random.Random(13)
     lines = []

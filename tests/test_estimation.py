@@ -6,8 +6,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from schemas import Adsb, Detection, Detections, Header, load_scenario
-from services.estimation import step as est
+from uav_aca.schemas import Adsb, Detection, Detections, Header, load_scenario
+from uav_aca.services.estimation import step as est
 
 CONFIG = est.EstimationConfig(vehicle="own")
 SECOND = 10**9

@@ -18,16 +18,16 @@ import msgspec
 import numpy as np
 import pytest
 
-from schemas import AvoidanceCommand, Header, key, load_scenario
-from services.fuzz import KINDS, Fuzzer, make_case
-from services.graph import Slot, instances, make_core
-from services.launch import peer_config, start_router, stop_all
-from services.report import summarise, write_trajectory_csv
-from services.runtime.bus import MemoryBus
-from services.runtime.node import Node, future_reason, stale_reason
-from services.runtime.serve import percentile
-from services.runtime.zenoh_bus import ZenohBus
-from services.simulate import Flight, fly
+from uav_aca.schemas import AvoidanceCommand, Header, key, load_scenario
+from uav_aca.services.fuzz import KINDS, Fuzzer, make_case
+from uav_aca.services.graph import Slot, instances, make_core
+from uav_aca.services.launch import peer_config, start_router, stop_all
+from uav_aca.services.report import summarise, write_trajectory_csv
+from uav_aca.services.runtime.bus import MemoryBus
+from uav_aca.services.runtime.node import Node, future_reason, stale_reason
+from uav_aca.services.runtime.serve import percentile
+from uav_aca.services.runtime.zenoh_bus import ZenohBus
+from uav_aca.services.simulate import Flight, fly
 
 ROOT = Path(__file__).resolve().parents[1]
 NS = "fuzz"
@@ -134,7 +134,7 @@ def test_ten_thousand_cases_against_a_running_stack(tmp_path):
         router = start_router(tmp_path, children)
         bus = ZenohBus(peer_config(router))
         fuzzer = Fuzzer(bus, ns, scenario, seed=1)
-        up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", str(path), "--connect", router,
+        up = subprocess.Popen([sys.executable, "-m", "uav_aca.services.cli", "up", str(path), "--connect", router,
                                "--namespace", ns], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         fuzzer.run(10_000, per_tick=8, from_ns=10_000_000_000, timeout_s=150)
         counted = fuzzer.wait_counted(timeout_s=15)

@@ -8,12 +8,12 @@ import msgspec
 import numpy as np
 import pytest
 
-from schemas import Adsb, Perfect, Radar, load_scenario
-from services.montecarlo.generator import (
+from uav_aca.schemas import Adsb, Perfect, Radar, load_scenario
+from uav_aca.services.montecarlo.generator import (
     CLASSES, ClassWeights, GeneratorConfig, ManoeuvreModel, encounter, generate, scenario_toml,
 )
-from services.report import summarise
-from services.simulate import fly
+from uav_aca.services.report import summarise
+from uav_aca.services.simulate import fly
 
 SHIPPED = sorted((Path(__file__).resolve().parents[1] / "deploy" / "scenarios").glob("*.toml"))
 CONFIG = GeneratorConfig()

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.kernels.geometry import detect, in_collision_cone
+from uav_aca.services.kernels.geometry import detect, in_collision_cone
 
 coord = st.floats(-5000, 5000, allow_nan=False, allow_infinity=False)
 # Below 1e-100 m/s a speed counts as rest: its square underflows, and no finite look-ahead tells it apart.

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from services.kernels.angles import heading_flight_path, velocity_from, wrap_pi
-from services.kernels.guidance import G, guidance_commands
+from uav_aca.services.kernels.angles import heading_flight_path, velocity_from, wrap_pi
+from uav_aca.services.kernels.guidance import G, guidance_commands
 
 DEG = math.pi / 180.0
 PHI_MAX = 30.0 * DEG

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from numba import njit
 
-from schemas import ScenarioError, load_scenario
-from services.kernels.dynamics import straight_step
-from services.kernels.manoeuvre import intruder_row, intruder_step, manoeuvre_table, manoeuvre_tables
-from services.sim import step as sim
+from uav_aca.schemas import ScenarioError, load_scenario
+from uav_aca.services.kernels.dynamics import straight_step
+from uav_aca.services.kernels.manoeuvre import intruder_row, intruder_step, manoeuvre_table, manoeuvre_tables
+from uav_aca.services.sim import step as sim
 
 RATE = math.radians(3.0)
 

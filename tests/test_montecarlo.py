@@ -9,10 +9,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from schemas import Adsb, Perfect, Radar, load_scenario
-from services.montecarlo import campaign, engine, generator, stats
-from services.report import summarise
-from services.simulate import fly
+from uav_aca.schemas import Adsb, Perfect, Radar, load_scenario
+from uav_aca.services.montecarlo import campaign, engine, generator, stats
+from uav_aca.services.report import summarise
+from uav_aca.services.simulate import fly
 
 SHORT = dict(duration_s=45.0, time_to_cpa_s=(20.0, 35.0))
 """Short flights for the tests: the closest approach still inside the flight."""
@@ -85,7 +85,7 @@ def test_dumped_encounters_refly_with_aca_simulate(tmp_path):
     assert {"class", "min_separation_unequipped_m", "min_separation_equipped_m", "nmac_equipped"} <= set(lines[0])
     line = lines[2]
     out = tmp_path / "refly"
-    done = subprocess.run([sys.executable, "-m", "services.cli", "simulate", str(tmp_path / line["scenario"]),
+    done = subprocess.run([sys.executable, "-m", "uav_aca.services.cli", "simulate", str(tmp_path / line["scenario"]),
                            "--out", str(out)], capture_output=True, text=True)
     assert done.returncode in (0, 1), done.stderr
     assert json.loads((out / "summary.json").read_text())["min_separation_m"] == line["min_separation_equipped_m"]
@@ -105,7 +105,7 @@ def test_ten_thousand_straight_single_intruders_with_perfect_sensing_lose_no_sep
 
 def test_cli_writes_json_dump_and_plots(tmp_path):
     done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "montecarlo", "--n", "4", "--seed", "1", "--workers", "1",
+        [sys.executable, "-m", "uav_aca.services.cli", "montecarlo", "--n", "4", "--seed", "1", "--workers", "1",
          "--sensors", "adsb", "--intruders", "2", "--json", str(tmp_path / "r.json"), "--dump",
          str(tmp_path / "dump"), "--plots", str(tmp_path / "plots"), "--no-progress"],
         capture_output=True, text=True, timeout=300)

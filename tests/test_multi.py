@@ -7,10 +7,10 @@ import pytest
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
-from services.kernels import multi
-from services.kernels.geometry import in_collision_cone
-from services.kernels.multi import resolve_many, resolve_many_batch
-from services.kernels.resolution import MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, resolve
+from uav_aca.services.kernels import multi
+from uav_aca.services.kernels.geometry import in_collision_cone
+from uav_aca.services.kernels.multi import resolve_many, resolve_many_batch
+from uav_aca.services.kernels.resolution import MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, resolve
 
 
 def inside_any(v, p_o, p_i, v_i, reserve, which, shrink=1.0):

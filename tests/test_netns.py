@@ -22,11 +22,11 @@ import msgspec
 import pytest
 from mcap.reader import make_reader
 
-from schemas import Header, Health, VehicleState, key, load_scenario
-from services.inspect import inspect
-from services.launch import aca, spawn, stop_all
-from services.recorder.writer import RecordingWriter
-from services.simulate import fly
+from uav_aca.schemas import Header, Health, VehicleState, key, load_scenario
+from uav_aca.services.inspect import inspect
+from uav_aca.services.launch import aca, spawn, stop_all
+from uav_aca.services.recorder.writer import RecordingWriter
+from uav_aca.services.simulate import fly
 
 ROOT = Path(__file__).resolve().parents[1]
 IP = "/usr/sbin/ip"
@@ -63,9 +63,9 @@ velocity = [-40.0, 0.0, 0.0]
 
 WATCH = r"""
 import sys, threading
-from schemas import key, stamp_of
-from services.runtime.serve import install_stop_handlers
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.schemas import key, stamp_of
+from uav_aca.services.runtime.serve import install_stop_handlers
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
 router, namespace, vehicle = sys.argv[1:]
 stop = threading.Event()
 install_stop_handlers(stop)

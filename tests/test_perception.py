@@ -7,9 +7,9 @@ import msgspec
 import numpy as np
 import pytest
 
-from schemas import Adsb, Header, Perfect, Radar, ScenarioError, VehicleState, load_scenario
-from services.kernels.sensors import radar_apply, radar_draws, radar_scan
-from services.perception.step import PerceptionConfig, PerceptionState, address, step
+from uav_aca.schemas import Adsb, Header, Perfect, Radar, ScenarioError, VehicleState, load_scenario
+from uav_aca.services.kernels.sensors import radar_apply, radar_draws, radar_scan
+from uav_aca.services.perception.step import PerceptionConfig, PerceptionState, address, step
 
 BASE = """
 name = "perception"

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from services.kernels.philox import normals, philox4x32, poisson, stream_key, uniforms
+from uav_aca.services.kernels.philox import normals, philox4x32, poisson, stream_key, uniforms
 
 KAT = [  # Random123 kat_vectors: philox4x32 10 counter key -> output
     ((0, 0, 0, 0), (0, 0), (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),

@@ -29,7 +29,7 @@ import zenoh
 from mcap.reader import make_reader
 from msgspec import Struct
 
-from schemas import (
+from uav_aca.schemas import (
     TOPICS,
     Assessment,
     AvoidanceCommand,
@@ -47,13 +47,13 @@ from schemas import (
     foxglove_schema,
     key,
 )
-from services.inspect import RecordingError, format_table, inspect, recover
-from services.launch import free_port
-from services.provenance import numerics
-from services.recorder import ExtraType, RecordingWriter, record
-from services.recorder.service import FLUSH_PERIOD_S
-from services.runtime.bus import MemoryBus
-from services.runtime.zenoh_bus import zenoh_config
+from uav_aca.services.inspect import RecordingError, format_table, inspect, recover
+from uav_aca.services.launch import free_port
+from uav_aca.services.provenance import numerics
+from uav_aca.services.recorder import ExtraType, RecordingWriter, record
+from uav_aca.services.recorder.service import FLUSH_PERIOD_S
+from uav_aca.services.runtime.bus import MemoryBus
+from uav_aca.services.runtime.zenoh_bus import zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "deploy" / "scenarios" / "paper.toml"
@@ -105,7 +105,7 @@ def sample(topic: str, vehicle: str, i: int):
                                exit_status=-9 * (1 - i % 2), restarts=1, backoff_s=0.5 * (1 - i % 2),
                                wall_ns=1_700_000_000_000_000_000 + i)
     if topic in ("viz_scene", "viz_log", "viz_tf"):  # the Foxglove viz keys: no header, their own timestamps
-        from schemas import foxglove as fg
+        from uav_aca.schemas import foxglove as fg
 
         stamp = fg.Timestamp.from_ns(h.stamp_ns)
         if topic == "viz_tf":
@@ -349,9 +349,9 @@ def test_damaged_files_give_one_line_errors(tmp_path):
 # -- across processes ------------------------------------------------------------
 RECORDER = r"""
 import sys, threading
-from services.recorder import record
-from services.runtime.serve import install_stop_handlers
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.services.recorder import record
+from uav_aca.services.runtime.serve import install_stop_handlers
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
 endpoint, ns, out, scenario = sys.argv[1:5]
 stop = threading.Event()
 install_stop_handlers(stop)

@@ -12,8 +12,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from services.provenance import numerics_differ
-from services.replay import Recording, compare, replay
+from uav_aca.services.provenance import numerics_differ
+from uav_aca.services.replay import Recording, compare, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "paper_radar_12s.mcap"
@@ -21,7 +21,7 @@ GOLDEN_SCENARIO = GOLDEN.with_suffix(".toml")
 
 
 def aca(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "uav_aca.services.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -65,7 +65,7 @@ def test_golden_replays_identically_across_processes(capsys):
 def test_golden_replay_on_an_emulated_platform_diverges_nowhere(capsys):
     """Another OpenBLAS kernel and numba's generic CPU target, as on another machine."""
     env = {**os.environ, "OPENBLAS_CORETYPE": "Prescott", "NUMBA_CPU_NAME": "generic"}
-    result = subprocess.run([sys.executable, "-m", "services.cli", "replay", str(GOLDEN), "--in-process", "--json"],
+    result = subprocess.run([sys.executable, "-m", "uav_aca.services.cli", "replay", str(GOLDEN), "--in-process", "--json"],
                             cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
     assert result.returncode == 0, result.stdout + result.stderr[-2000:]
     report = json.loads(result.stdout.strip().splitlines()[-1])

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from services.kernels.geometry import detect, in_collision_cone
-from services.kernels.resolution import (
+from uav_aca.services.kernels.geometry import detect, in_collision_cone
+from uav_aca.services.kernels.resolution import (
     MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, detect_and_resolve, reserve_radius, resolve,
 )
 

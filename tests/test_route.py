@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from services.kernels.route import route_desired_velocity
+from uav_aca.services.kernels.route import route_desired_velocity
 
 V = 40.0
 LOOK = 200.0

@@ -6,12 +6,12 @@ import uuid
 import msgspec
 import pytest
 
-from schemas import Header, VehicleState, key
-from services.graph import Core, Slot
-from services.launch import free_port
-from services.runtime.bus import MemoryBus, key_matches
-from services.runtime.node import Node
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.schemas import Header, VehicleState, key
+from uav_aca.services.graph import Core, Slot
+from uav_aca.services.launch import free_port
+from uav_aca.services.runtime.bus import MemoryBus, key_matches
+from uav_aca.services.runtime.node import Node
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
 
 ENC = msgspec.json.Encoder()
 

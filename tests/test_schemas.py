@@ -7,8 +7,8 @@ import msgspec
 import msgspec.inspect as mi
 import pytest
 
-from schemas import foxglove as fx
-from schemas import (
+from uav_aca.schemas import foxglove as fx
+from uav_aca.schemas import (
     INPUT_TYPES,
     RECORDED_TYPES,
     Health,
@@ -46,7 +46,7 @@ from schemas import (
     wildcard,
     write_schemas,
 )
-from schemas.topics import KeyParts
+from uav_aca.schemas.topics import KeyParts
 
 # --------------------------------------------------------------------------
 # Example messages
@@ -170,12 +170,15 @@ EXAMPLES = {
     ),
     fx.Log: fx.Log(timestamp=fx.Timestamp(sec=5, nsec=0), level=3, message="conflict predicted with T1",
                    name="avoidance/uav2", file="", line=0),
+    fx.FrameTransform: fx.FrameTransform(timestamp=fx.Timestamp(sec=5, nsec=0), parent_frame_id="enu",
+                                         child_frame_id="uav2", translation=fx.Vector3(x=1.0, y=2.0, z=1000.0),
+                                         rotation=fx.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
 }
 
 
 def test_examples_cover_all_message_types():
     assert set(EXAMPLES) == set(RECORDED_TYPES)
-    assert len(RECORDED_TYPES) == 9
+    assert len(RECORDED_TYPES) == 10
 
 
 # --------------------------------------------------------------------------

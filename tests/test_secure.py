@@ -27,12 +27,12 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from schemas import TOPICS, Health, SupervisorEvent, key, load_scenario
-from services.graph import PER_VEHICLE, WORLD
-from services.launch import free_port, wait_for_port
-from services.report import write_report
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
-from services.secure import (
+from uav_aca.schemas import TOPICS, Health, SupervisorEvent, key, load_scenario
+from uav_aca.services.graph import PER_VEHICLE, WORLD
+from uav_aca.services.launch import free_port, wait_for_port
+from uav_aca.services.report import write_report
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.services.secure import (
     LAUNCHER,
     RECORDER,
     ROUTER,
@@ -47,7 +47,7 @@ from services.secure import (
     router_file,
     write_config,
 )
-from services.simulate import fly
+from uav_aca.services.simulate import fly
 from test_distributed import scenario
 from test_supervision import DT_S, assert_flew_safely, victim_pid, wait_until
 
@@ -57,7 +57,7 @@ PAPER = load_scenario(SCENARIOS / "paper.toml")
 
 
 def aca(*args):
-    return [sys.executable, "-m", "services.cli", *args]
+    return [sys.executable, "-m", "uav_aca.services.cli", *args]
 
 
 def namespace():

@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 
 from numba import njit
 
-from services.kernels.philox import normals, poisson, stream_key, uniforms
-from services.kernels.sensors import (
+from uav_aca.services.kernels.philox import normals, poisson, stream_key, uniforms
+from uav_aca.services.kernels.sensors import (
     adsb_apply, adsb_draws, adsb_params, adsb_report, polar_from_relative, radar_apply, radar_draws, radar_params,
     radar_scan, relative_from_polar, scan_due,
 )

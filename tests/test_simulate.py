@@ -7,10 +7,10 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from schemas import load_scenario
-from services.cli import main
-from services.report import FIGURES
-from services.simulate import fly
+from uav_aca.schemas import load_scenario
+from uav_aca.services.cli import main
+from uav_aca.services.report import FIGURES
+from uav_aca.services.simulate import fly
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "deploy" / "scenarios").glob("*.toml"))
 
@@ -47,7 +47,7 @@ def test_unequipped_paper_encounter_loses_separation(tmp_path):
     text = (SCENARIOS[0].parent / "paper.toml").read_text().replace("equipped = true", "equipped = false")
     flight = fly(load_scenario(text))
     assert flight.consumed_commands() == []
-    from services.report import summarise
+    from uav_aca.services.report import summarise
 
     summary = summarise(flight.scenario, flight.truths, flight.consumed_commands())
     assert summary["loss_of_separation"] and summary["min_separation_m"] == pytest.approx(1000**0.5, rel=1e-3)
@@ -71,10 +71,10 @@ def test_recorded_messages_carry_stamps_from_the_scenario_clock():
 
 def test_collector_keeps_only_rising_stamps_per_key():
     """A stale, replayed or far-future message on a collected key never reaches the report."""
-    from schemas import Header, VehicleState, key
-    from services.runtime.bus import MemoryBus
-    from services.runtime.node import MAX_STAMP_JUMP_NS
-    from services.simulate import Collector, Flight
+    from uav_aca.schemas import Header, VehicleState, key
+    from uav_aca.services.runtime.bus import MemoryBus
+    from uav_aca.services.runtime.node import MAX_STAMP_JUMP_NS
+    from uav_aca.services.simulate import Collector, Flight
 
     bus, flight = MemoryBus(), Flight(load_scenario(SCENARIOS[0]))
     collector = Collector(flight, bus, "aca")

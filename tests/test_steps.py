@@ -4,13 +4,13 @@ import math
 
 import pytest
 
-from schemas import (
+from uav_aca.schemas import (
     THREAT_CLEAR, THREAT_CONFLICT, THREAT_EMERGENCY, THREAT_PROXIMATE, Header, Track, Tracks, VehicleState,
     load_scenario,
 )
-from services.avoidance import step as avoidance
-from services.conflict import step as conflict
-from services.sim import step as sim
+from uav_aca.services.avoidance import step as avoidance
+from uav_aca.services.conflict import step as conflict
+from uav_aca.services.sim import step as sim
 
 SCENARIO = load_scenario("""
 name = "unit"
@@ -144,7 +144,7 @@ def test_sim_straight_and_answering():
 
 
 def test_a_second_track_the_single_turn_would_meet_is_cleared_too():
-    from services.kernels.geometry import in_collision_cone
+    from uav_aca.services.kernels.geometry import in_collision_cone
 
     own = state([0, 0, 1000], [40, 0, 0])
     # Head-on, and a second intruder 300 m to the right: the single turn right for the first meets the second.

@@ -21,11 +21,11 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from schemas import SupervisorEvent, key, wildcard
-from services.inspect import inspect
-from services.launch import (LaunchError, RestartPolicy, Supervisor, loopback_endpoint, peer_config, spawn,
+from uav_aca.schemas import SupervisorEvent, key, wildcard
+from uav_aca.services.inspect import inspect
+from uav_aca.services.launch import (LaunchError, RestartPolicy, Supervisor, loopback_endpoint, peer_config, spawn,
                              wait_for_port)
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
 from test_distributed import ROOT, aca, children_of, cmdline, namespace, scenario
 
 DT_S = 0.05

@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
 
-from schemas import Detection, Detections, Header
-from services.estimation import step as est
-from services.kernels import ekf
-from services.kernels import tracker as tk
+from uav_aca.schemas import Detection, Detections, Header
+from uav_aca.services.estimation import step as est
+from uav_aca.services.kernels import ekf
+from uav_aca.services.kernels import tracker as tk
 
 SECOND = 10**9
 ENC = msgspec.json.encode

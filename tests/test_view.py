@@ -12,10 +12,10 @@ import uuid
 import msgspec
 import pytest
 
-from schemas import Header, VehicleState, key
-from services.launch import free_port
-from services.runtime.zenoh_bus import ZenohBus, zenoh_config
-from services.view import view
+from uav_aca.schemas import Header, VehicleState, key
+from uav_aca.services.launch import free_port
+from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
+from uav_aca.services.view import view
 
 
 def ws_connect(port: int) -> tuple[socket.socket, bytes]:

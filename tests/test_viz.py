@@ -14,16 +14,16 @@ from google.protobuf import descriptor_pb2, descriptor_pool, json_format, messag
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from schemas import (
+from uav_aca.schemas import (
     Assessment, AvoidanceCommand, ConflictAssessment, Header, Track, Tracks, VehicleState, check_foxglove_schema,
     foxglove_schema, load_scenario, split_key,
 )
-from services.graph import Slot, equipped, instances, make_core
-from services.runtime.bus import MemoryBus
-from services.runtime.node import Node
-from services.simulate import Collector, Flight
-from schemas import foxglove as fx
-from services.viz.step import (
+from uav_aca.services.graph import Slot, equipped, instances, make_core
+from uav_aca.services.runtime.bus import MemoryBus
+from uav_aca.services.runtime.node import Node
+from uav_aca.services.simulate import Collector, Flight
+from uav_aca.schemas import foxglove as fx
+from uav_aca.services.viz.step import (
     LOG_TOPIC, SCENE_TOPIC, TF_TOPIC, THREAT_COLORS, VizConfig, VizState, arrow_orientation, frame_transform, step,
 )
 
@@ -39,7 +39,8 @@ for _schema in (fg.SceneUpdate.get_schema(), fg.Log.get_schema(), fg.FrameTransf
             _POOL.FindFileByName(_file.name)
         except KeyError:
             _POOL.Add(_file)
-OFFICIAL = {name: _POOL.FindMessageTypeByName(name) for name in ("foxglove.SceneUpdate", "foxglove.Log")}
+OFFICIAL = {name: _POOL.FindMessageTypeByName(name)
+            for name in ("foxglove.SceneUpdate", "foxglove.Log", "foxglove.FrameTransform")}
 TIME_FIELDS = {"google.protobuf.Timestamp": ("time", ["sec", "nsec"]),
                "google.protobuf.Duration": ("duration", ["sec", "nsec"])}
 
@@ -115,9 +116,11 @@ def test_every_viz_type_is_foxglove_safe():
         assert check_foxglove_schema(foxglove_schema(tp)) == [], tp
     assert foxglove_schema(fx.SceneUpdate)["title"] == "foxglove.SceneUpdate"
     assert foxglove_schema(fx.Log)["title"] == "foxglove.Log"
+    assert foxglove_schema(fx.FrameTransform)["title"] == "foxglove.FrameTransform"
 
 
-@pytest.mark.parametrize("cls, name", [(fx.SceneUpdate, "foxglove.SceneUpdate"), (fx.Log, "foxglove.Log")])
+@pytest.mark.parametrize("cls, name", [(fx.SceneUpdate, "foxglove.SceneUpdate"), (fx.Log, "foxglove.Log"),
+                                       (fx.FrameTransform, "foxglove.FrameTransform")])
 def test_structs_have_exactly_the_official_fields(cls, name):
     seen = set()
     compare_fields(cls, OFFICIAL[name], seen)
@@ -361,7 +364,7 @@ def test_two_equipped_vehicles_each_get_their_scene():
 def test_viz_core_only_for_equipped_vehicles():
     scenario = load_scenario(SCENARIOS / "paper.toml")
     core = make_core("viz", scenario, "uav2")
-    assert core.service == "viz" and core.outputs == (SCENE_TOPIC, LOG_TOPIC)
+    assert core.service == "viz" and core.outputs == (SCENE_TOPIC, LOG_TOPIC, TF_TOPIC)
     assert set(core.inputs) == {Slot("truth", "uav2"), Slot("truth", "uav1"), Slot("tracks", "uav2"),
                                 Slot("assessment", "uav2"), Slot("command", "uav2")}
     with pytest.raises(ValueError, match="uav1"):

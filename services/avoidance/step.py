@@ -49,13 +49,13 @@ from functools import cached_property
 import msgspec
 import numpy as np
 
-from schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Track, Tracks, VehicleState
-from services.kernels.decision import (
+from uav_aca.schemas import AvoidanceCommand, ConflictAssessment, Header, Scenario, Track, Tracks, VehicleState
+from uav_aca.services.kernels.decision import (
     COMMAND_MODES, CONTINGENCY, F_CLEAR, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_MODE, I_SINCE, I_WP, NOMINAL,
     O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT, avoid_params, avoid_tick,
 )
-from services.kernels.guidance import guidance_commands
-from services.kernels.route import planned_path, route_desired_velocity
+from uav_aca.services.kernels.guidance import guidance_commands
+from uav_aca.services.kernels.route import planned_path, route_desired_velocity
 
 HEADING_HOLD_SPEED_MPS = 1e-6
 """Horizontal speed below which the guidance law holds the heading (its default)."""

@@ -17,8 +17,8 @@ import msgspec
 import numpy as np
 from msgspec import UNSET
 
-from schemas import Assessment, ConflictAssessment, Cylinder, Header, ReserveDesign, Scenario, Tracks, VehicleState
-from services.kernels.decision import (
+from uav_aca.schemas import Assessment, ConflictAssessment, Cylinder, Header, ReserveDesign, Scenario, Tracks, VehicleState
+from uav_aca.services.kernels.decision import (
     A_CONFLICT, A_D_CPA, A_RANGE, A_RESERVE, A_T_CPA, A_T_IN, A_T_OUT, A_THREAT, ASSESS_COLUMNS, assess_params,
     assess_tracks,
 )

@@ -69,9 +69,9 @@ import msgspec
 import numpy as np
 from msgspec import UNSET
 
-from schemas import ANGLE_SENSORS, Detection, Detections, Header, Scenario, Track, Tracks
-from services.kernels import tracker
-from services.kernels.ekf import STATE_DIM
+from uav_aca.schemas import ANGLE_SENSORS, Detection, Detections, Header, Scenario, Track, Tracks
+from uav_aca.services.kernels import tracker
+from uav_aca.services.kernels.ekf import STATE_DIM
 
 TENTATIVE, CONFIRMED, COASTING = "tentative", "confirmed", "coasting"
 PUBLISHED = (CONFIRMED, COASTING)

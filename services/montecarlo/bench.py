@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import time
 
-from services.bench import machine
-from services.montecarlo import campaign, engine
-from services.report import summarise
-from services.simulate import fly
+from uav_aca.services.bench import machine
+from uav_aca.services.montecarlo import campaign, engine
+from uav_aca.services.report import summarise
+from uav_aca.services.simulate import fly
 
 TARGET_ENCOUNTERS_PER_S = 100.0
 

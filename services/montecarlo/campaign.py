@@ -18,7 +18,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from services.montecarlo import engine, generator, stats
+from uav_aca.services.montecarlo import engine, generator, stats
 
 
 class CampaignConfig(msgspec.Struct, frozen=True, kw_only=True):

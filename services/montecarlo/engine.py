@@ -40,20 +40,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from services.kernels.jit import njit
+from uav_aca.services.kernels.jit import njit
 
-from schemas import Adsb, Cylinder, Radar, Scenario
-from services.avoidance.step import AvoidanceConfig
-from services.conflict.step import ConflictConfig
-from services.estimation.step import EstimationConfig, estimation_params
-from services.kernels import decision, tracker
-from services.kernels.angles import velocity_from_row
-from services.kernels.dynamics import point_mass_row
-from services.kernels.manoeuvre import intruder_row
-from services.kernels.sensors import _adsb_draws, _radar_draws, adsb_apply, radar_apply, scan_due_row
-from services.perception.step import PerceptionConfig
-from services.sim.step import SimConfig
-from services.sim.step import init as sim_init
+from uav_aca.schemas import Adsb, Cylinder, Radar, Scenario
+from uav_aca.services.avoidance.step import AvoidanceConfig
+from uav_aca.services.conflict.step import ConflictConfig
+from uav_aca.services.estimation.step import EstimationConfig, estimation_params
+from uav_aca.services.kernels import decision, tracker
+from uav_aca.services.kernels.angles import velocity_from_row
+from uav_aca.services.kernels.dynamics import point_mass_row
+from uav_aca.services.kernels.manoeuvre import intruder_row
+from uav_aca.services.kernels.sensors import _adsb_draws, _radar_draws, adsb_apply, radar_apply, scan_due_row
+from uav_aca.services.perception.step import PerceptionConfig
+from uav_aca.services.sim.step import SimConfig
+from uav_aca.services.sim.step import init as sim_init
 
 RESULT = np.dtype([
     ("id", np.int64), ("class_index", np.int64), ("intruders", np.int64),
@@ -327,8 +327,8 @@ def fly(scenarios: list[Scenario], nmac_horizontal_m: float = 152.4, nmac_vertic
 
 def warm_up() -> None:
     """Compile the flight (or load it from numba's cache) on one short encounter of every sensor."""
-    from schemas import Adsb, Perfect
-    from services.montecarlo import generator
+    from uav_aca.schemas import Adsb, Perfect
+    from uav_aca.services.montecarlo import generator
 
     for sensors in (Perfect(), Radar(), Adsb()):
         config = generator.GeneratorConfig(sensors=sensors, duration_s=1.0, time_to_cpa_s=(0.5, 1.0))

@@ -94,7 +94,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta, Struct
 
-from schemas import (
+from uav_aca.schemas import (
     GuidanceConfig, Manoeuvre, Radar, ReserveDesign, Scenario, SensorModel, Separation, VehicleLimits,
     VehicleSpec, check_finite,
 )

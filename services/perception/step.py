@@ -34,9 +34,9 @@ from functools import cached_property
 import msgspec
 import numpy as np
 
-from schemas import Adsb, Detection, Detections, Header, Perfect, Radar, Scenario, VehicleState
-from services.kernels.philox import stream_key
-from services.kernels.sensors import (
+from uav_aca.schemas import Adsb, Detection, Detections, Header, Perfect, Radar, Scenario, VehicleState
+from uav_aca.services.kernels.philox import stream_key
+from uav_aca.services.kernels.sensors import (
     adsb_apply, adsb_draws, adsb_params, radar_apply, radar_draws, radar_params, scan_due,
 )
 

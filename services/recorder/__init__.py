@@ -5,8 +5,8 @@
 throughput benchmark; :mod:`services.inspect` reads and recovers recordings.
 """
 
-from services.recorder.service import FLUSH_PERIOD_S, Recorder, bench_recorder, record
-from services.recorder.writer import ExtraType, RecordingWriter, package_versions
+from uav_aca.services.recorder.service import FLUSH_PERIOD_S, Recorder, bench_recorder, record
+from uav_aca.services.recorder.writer import ExtraType, RecordingWriter, package_versions
 
 __all__ = ["FLUSH_PERIOD_S", "ExtraType", "Recorder", "RecordingWriter", "bench_recorder", "package_versions",
            "record"]

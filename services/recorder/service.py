@@ -30,7 +30,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import msgspec
 
-from schemas import (
+from uav_aca.schemas import (
     Assessment,
     ConflictAssessment,
     Header,
@@ -42,9 +42,9 @@ from schemas import (
     key,
     load_scenario,
 )
-from services.graph import WORLD
-from services.provenance import platform_facts
-from services.recorder.writer import (
+from uav_aca.services.graph import WORLD
+from uav_aca.services.provenance import platform_facts
+from uav_aca.services.recorder.writer import (
     ATTACHMENT_MEDIA_TYPE,
     CHUNK_SIZE,
     METADATA_NAME,
@@ -238,8 +238,8 @@ def _typical_messages(namespace: str, i: int):
 
 _PUBLISHER = r"""
 import sys, time, msgspec, zenoh
-from services.recorder.service import _typical_messages
-from services.runtime.zenoh_bus import zenoh_config
+from uav_aca.services.recorder.service import _typical_messages
+from uav_aca.services.runtime.zenoh_bus import zenoh_config
 router, ns, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
 session = zenoh.open(zenoh_config(mode="client", connect=[router]))
 enc = msgspec.json.Encoder()
@@ -289,7 +289,7 @@ def _bench_in_process(n: int, namespace: str, directory: Path) -> dict[str, floa
                 next_flush += FLUSH_PERIOD_S
         w.finish()
         dt = time.perf_counter() - t0
-    from services.inspect import inspect
+    from uav_aca.services.inspect import inspect
 
     recorded = inspect(path)["messages"]
     return {"messages_per_s": n / dt, "lost": n - recorded, "mean_message_bytes": size,
@@ -299,9 +299,9 @@ def _bench_in_process(n: int, namespace: str, directory: Path) -> dict[str, floa
 def _bench_zenoh(n: int, namespace: str, directory: Path, timeout_s: float) -> dict[str, float]:
     import zenoh
 
-    from services.inspect import inspect
-    from services.launch import free_port
-    from services.runtime.zenoh_bus import ZenohBus, zenoh_config
+    from uav_aca.services.inspect import inspect
+    from uav_aca.services.launch import free_port
+    from uav_aca.services.runtime.zenoh_bus import ZenohBus, zenoh_config
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
@@ -310,10 +310,8 @@ def _bench_zenoh(n: int, namespace: str, directory: Path, timeout_s: float) -> d
     try:
         rec = Recorder(ZenohBus(zenoh_config(mode="client", connect=[endpoint])), namespace, path,
                        config={"connect": endpoint})
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[2]),
-                                                                           os.environ.get("PYTHONPATH")]))}
         pub = subprocess.Popen([sys.executable, "-c", _PUBLISHER, endpoint, namespace, str(n)],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + timeout_s
         next_flush = time.monotonic() + FLUSH_PERIOD_S
         last_count, last_progress = -1, time.monotonic()

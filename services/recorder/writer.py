@@ -27,9 +27,9 @@ from typing import IO, Any, Iterable, Mapping, NamedTuple
 
 from mcap.writer import CompressionType, Writer
 
-from schemas import DEFAULT_NAMESPACE, all_keys, foxglove_schema, split_key, stamp_of
-from services.provenance import package_versions
-from services.runtime.bus import key_matches
+from uav_aca.schemas import DEFAULT_NAMESPACE, all_keys, foxglove_schema, split_key, stamp_of
+from uav_aca.services.provenance import package_versions
+from uav_aca.services.runtime.bus import key_matches
 
 __all__ = [
     "ATTACHMENT_MEDIA_TYPE",

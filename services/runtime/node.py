@@ -23,9 +23,9 @@ from collections import Counter, deque
 
 import msgspec
 
-from schemas import TOPICS, Header, Health, RejectCount, first_invalid, key
-from services.graph import Core, Slot
-from services.runtime.bus import Bus
+from uav_aca.schemas import TOPICS, Header, Health, RejectCount, first_invalid, key
+from uav_aca.services.graph import Core, Slot
+from uav_aca.services.runtime.bus import Bus
 
 REJECT_LOG_EVERY_S = 1.0
 MAX_STAMP_JUMP_NS = 60_000_000_000

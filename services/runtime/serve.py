@@ -19,11 +19,11 @@ import sys
 import threading
 import time
 
-from schemas import split_key, wildcard
-from services.graph import Core, Slot
-from services.runtime.compiled import CompileMeter
-from services.runtime.node import Node
-from services.runtime.zenoh_bus import ZenohBus
+from uav_aca.schemas import split_key, wildcard
+from uav_aca.services.graph import Core, Slot
+from uav_aca.services.runtime.compiled import CompileMeter
+from uav_aca.services.runtime.node import Node
+from uav_aca.services.runtime.zenoh_bus import ZenohBus
 
 HEALTH_PERIOD_S = 1.0
 LINGER_S = 1.0

@@ -22,7 +22,7 @@ from pathlib import Path
 import zenoh
 import zenoh.ext
 
-from services.runtime.bus import Callback
+from uav_aca.services.runtime.bus import Callback
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 RECONNECT = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}

@@ -16,10 +16,10 @@ from functools import cached_property
 import msgspec
 import numpy as np
 
-from schemas import AvoidanceCommand, Header, Scenario, VehicleState
-from services.kernels.angles import heading_flight_path, velocity_from_row
-from services.kernels.dynamics import point_mass_row, point_mass_step
-from services.kernels.manoeuvre import intruder_step, manoeuvre_tables
+from uav_aca.schemas import AvoidanceCommand, Header, Scenario, VehicleState
+from uav_aca.services.kernels.angles import heading_flight_path, velocity_from_row
+from uav_aca.services.kernels.dynamics import point_mass_row, point_mass_step
+from uav_aca.services.kernels.manoeuvre import intruder_step, manoeuvre_tables
 
 MIN_TURN_SPEED_MPS = 0.1
 """Guard of V cos γ in the point-mass turn rate (the model's default)."""

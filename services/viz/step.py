@@ -61,12 +61,12 @@ import math
 import msgspec
 import numpy as np
 
-from schemas import (
+from uav_aca.schemas import (
     THREAT_CONFLICT, THREAT_EMERGENCY, AvoidanceCommand, ConflictAssessment, Cylinder, Scenario,
     Tracks, VehicleState,
 )
-from services.kernels.route import planned_path
-from schemas.foxglove import (
+from uav_aca.services.kernels.route import planned_path
+from uav_aca.schemas.foxglove import (
     DELETE_MATCHING_ID, LINE_LIST, LINE_STRIP, LOG_ERROR, LOG_INFO, LOG_WARNING, ArrowPrimitive,
     Color, CylinderPrimitive, Duration, FrameTransform, KeyValuePair, LinePrimitive, Log, Point3, Pose,
     Quaternion,

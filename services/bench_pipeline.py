@@ -40,6 +40,7 @@ from uav_aca.services.launch import aca, loopback_endpoint, peer_config, spawn, 
 from uav_aca.services.runtime.node import Node
 from uav_aca.services.runtime.serve import install_stop_handlers, wait_until_up
 from uav_aca.services.runtime.zenoh_bus import ZenohBus
+from uav_aca.services.warmup import warm
 
 SCENARIO = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "paper.toml"
 RELAYS = 4
@@ -110,6 +111,7 @@ class _Pipeline:
 
     def __init__(self, endpoint: str, scenario_path: Path, bus: ZenohBus, log_dir: Path):
         scenario = load_scenario(scenario_path)
+        warm(scenario, prefix="aca bench pipeline")  # the services then only load the kernels
         self.namespace = f"bench/{uuid.uuid4().hex[:8]}"
         self.vehicle = next(v.id for v in scenario.vehicles if v.equipped)
         self.children = [spawn(f"{s}-{self.vehicle}", aca(
@@ -223,14 +225,14 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
         per_block = max(1, ticks // blocks)
         pipeline.run_block(per_block)  # warm-up of both, not counted
         relays.run_block(per_block, [])
-        warm = len(pipeline.timed.latency_us)
+        uncounted = len(pipeline.timed.latency_us)
         floor_us: list[float] = []
         pipe_s = floor_s = 0.0
         pipe_cpu, floor_cpu = _CpuMeter(router + pipeline.children), _CpuMeter(router + relays.children)
         for _ in range(blocks):
             pipe_s += pipe_cpu.timed(lambda: pipeline.run_block(per_block))
             floor_s += floor_cpu.timed(lambda: relays.run_block(per_block, floor_us))
-        latency = pipeline.timed.latency_us[warm:]
+        latency = pipeline.timed.latency_us[uncounted:]
         step_p50_us = pipeline.step_p50_us(per_block * (blocks + 1))
     finally:
         stop_all(children)

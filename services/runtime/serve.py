@@ -101,6 +101,9 @@ def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str,
             reported["compiled"] = meter.compiled
         total = sum(node.rejects.values())
         now = time.monotonic()
+        if final:
+            print(f"{node.name}: {meter.compiled} kernel functions compiled in this process "
+                  f"({meter.seconds:.1f} s), the rest loaded from numba's cache", file=log, flush=True)
         if final or (total != reported["rejects"] and now - reported["at"] >= REJECT_SUMMARY_EVERY_S):
             if final or total:
                 print(node.reject_summary(), file=log, flush=True)

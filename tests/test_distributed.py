@@ -62,6 +62,14 @@ def test_up_is_byte_identical_to_simulate(tmp_path, sensors):
     assert summary == json.loads((sim / "summary.json").read_text())
     for name in ("router", "sim-world", "perception-uav2", "estimation-uav2", "conflict-uav2", "avoidance-uav2"):
         assert (up / "logs" / f"{name}.log").exists()
+    for service in ("sim", "perception", "estimation", "conflict", "avoidance", "viz"):
+        vehicle = "world" if service == "sim" else "uav2"
+        log = (up / "logs" / f"{service}-{vehicle}.log").read_text()
+        name = f"{service}[{vehicle}]"  # how far it got, what it compiled, what it rejected: in its log
+        assert f"{name}: uav-aca " in log and "(sha256 " in log and "; in: " in log and "; out: " in log, log
+        assert f"{name}: first output " in log and (service == "sim" or f"{name}: first input " in log), log
+        assert f"{name}: 0 kernel functions compiled in this process" in log, log  # the launcher compiled them
+        assert f"{name}: 0 rejected of " in log, log
 
 
 @pytest.mark.timeout(300)

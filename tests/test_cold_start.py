@@ -119,3 +119,29 @@ def test_the_warm_up_says_once_that_it_compiles_and_how_long_it_took():
         assert text.startswith("aca: compiling kernels, first run only") and text.count("\n") == 1
     else:
         assert text == ""
+
+
+def test_kernels_compile_once_per_argument_type_not_per_constant():
+    from numba import types
+
+    from uav_aca.services.kernels.jit import njit
+
+    @njit
+    def add(a, k):
+        return a + k
+
+    @njit
+    def caller(a):
+        n = 0
+        for _ in range(3):
+            n += 1  # typed once as Literal[int](0) on the way to int64 by numba's own dispatcher
+        return add(a, -1) + add(a, 5) + add(a, n)
+
+    assert caller(2) == 1 + 7 + 5
+    assert add.signatures == [(types.int64, types.int64)]
+
+
+def test_kernel_cache_files_are_named_after_the_module_the_kernel_was_imported_as():
+    from uav_aca.services.kernels.geometry import _detect_loop
+
+    assert _detect_loop._cache._cache_file._index_name.startswith("uav_aca.services.kernels.geometry._detect_loop-")

@@ -10,14 +10,36 @@ call by the arguments' types instead; the code is the same (integer
 constants only ever fed loop bounds and indices, so no float changes) and
 each kernel is compiled once per signature. A call from Python is typed
 by its values' types already.
+
+Its cache files are named after the module the kernel was imported as
+(:class:`KernelCache`): numba names them after the file alone, and a cached
+kernel refers to its module by name, so a checkout that once ran under
+another package name (``services.kernels`` before ``uav_aca``) would load
+entries whose module no longer imports.
 """
 
 from __future__ import annotations
 
 from numba.core import config, types
+from numba.core.caching import CompileResultCacheImpl, FunctionCache
 from numba.core.registry import CPUDispatcher
 
-__all__ = ["KernelDispatcher", "njit"]
+__all__ = ["KernelCache", "KernelDispatcher", "njit"]
+
+
+class _ModuleNamedImpl(CompileResultCacheImpl):
+    def __init__(self, py_func):
+        self._package = py_func.__module__.rpartition(".")[0]
+        super().__init__(py_func)
+
+    def get_filename_base(self, fullname, abiflags):
+        return super().get_filename_base(f"{self._package}.{fullname}" if self._package else fullname, abiflags)
+
+
+class KernelCache(FunctionCache):
+    """numba's on-disk cache, its files named ``<package>.<file>.<function>-...``."""
+
+    _impl_class = _ModuleNamedImpl
 
 
 class KernelDispatcher(CPUDispatcher):
@@ -26,6 +48,9 @@ class KernelDispatcher(CPUDispatcher):
     def get_call_template(self, args, kws):
         return super().get_call_template(tuple(types.unliteral(a) for a in args),
                                          {k: types.unliteral(v) for k, v in kws.items()})
+
+    def enable_caching(self):
+        self._cache = KernelCache(self.py_func)
 
 
 def njit(func=None, *, cache: bool = False, **options):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 import threading
 import time
@@ -367,6 +368,7 @@ def _run_distributed(scenario, cores, inputs, produced, expected, replayed, name
     scenario_path.write_bytes(msgspec.json.encode(scenario))
     children: list = []
     bus = None
+    done = False
     try:
         router = start_router(log_dir, children)
         for core in cores:
@@ -395,7 +397,10 @@ def _run_distributed(scenario, cores, inputs, produced, expected, replayed, name
                 time.sleep(0.0005)
 
         _feed(bus.publish, inputs, expected, replayed, namespace, wait)
+        done = True
     finally:
         stop_all(children)
         if bus is not None:
             bus.close()
+        if done:  # the logs are kept only to explain a failure
+            shutil.rmtree(log_dir, ignore_errors=True)

@@ -55,9 +55,11 @@ def test_golden_replays_identically_in_process(capsys):
 
 
 @pytest.mark.timeout(300)
-def test_golden_replays_identically_across_processes(capsys):
-    result = aca("replay", str(GOLDEN), "--json")
+def test_golden_replays_identically_across_processes(capsys, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "uav_aca.services.cli", "replay", str(GOLDEN), "--json"], cwd=ROOT,
+                            capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)})
     assert result.returncode == 0, result.stdout + result.stderr[-2000:]
+    assert not list(tmp_path.glob("aca-replay-*"))  # its temporary logs go once it succeeded
     check_golden_report(json.loads(result.stdout.strip().splitlines()[-1]), capsys, "across processes")
 
 

@@ -20,6 +20,8 @@ from msgspec import Meta, Struct
 from uav_aca.schemas.topics import validate_chunk
 
 __all__ = [
+    "VEHICLE_ID_PATTERN",
+    "WORLD",
     "Adsb",
     "Cylinder",
     "GuidanceConfig",
@@ -121,6 +123,12 @@ class Manoeuvre(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
             )
 
 
+VEHICLE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+"""The one pattern of a vehicle id: a plain Zenoh key chunk (no wildcard, no verbatim ``@``, no ``/``)."""
+WORLD = "world"
+"""The vehicle chunk of the services that belong to no vehicle (the sim): never a vehicle's id."""
+
+
 class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One vehicle's initial state and route.
 
@@ -129,7 +137,9 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     (waypoints in order); an empty route means hold the initial velocity.
     """
 
-    id: Annotated[str, Meta(min_length=1, description="Vehicle id (key chunk).")]
+    id: Annotated[str, Meta(pattern=VEHICLE_ID_PATTERN, description=(
+        "Vehicle id, a key chunk: a letter or digit, then up to 63 letters, digits, '_', '-' or '.'; "
+        "not 'world' (the sim's)."))]
     equipped: bool = False
     position: Annotated[list[float], Meta(min_length=3, max_length=3, description="ENU, m.")]
     velocity: Annotated[list[float], Meta(min_length=3, max_length=3, description="ENU, m/s.")]
@@ -380,6 +390,8 @@ class Scenario(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
                 validate_chunk(vehicle.id, what="vehicle id")
             except ValueError as exc:
                 raise ValueError(f"`$.vehicles[{i}].id`: {exc}") from None
+            if vehicle.id == WORLD:
+                raise ValueError(f"`$.vehicles[{i}].id`: {WORLD!r} is reserved for the sim")
             if vehicle.id in seen:
                 raise ValueError(
                     f"`$.vehicles[{i}].id`: duplicate vehicle id {vehicle.id!r} "

@@ -18,12 +18,14 @@ def scenarios_dir() -> Path:
 
 
 def _load(path: str):
+    """The scenario at ``path``; on a missing or invalid file one line naming it and the field, exit 2."""
     from uav_aca.schemas import ScenarioError, load_scenario
 
     try:
         return load_scenario(Path(path))
     except (OSError, ScenarioError) as exc:
-        sys.exit(f"aca: {exc}")
+        print(f"aca: {exc}", file=sys.stderr)
+        sys.exit(2)
 
 
 def cmd_schemas(args) -> int:
@@ -175,6 +177,7 @@ def cmd_up(args) -> int:
     from uav_aca.services.launch import LaunchError, RestartPolicy, up
     from uav_aca.services.report import write_report
 
+    _load(args.scenario)  # a bad file is one line and exit 2, before anything starts
     try:
         flight = up(args.scenario, connect=args.connect, namespace=args.namespace, realtime=args.realtime,
                     out=Path(args.out) if args.out else None, record=args.record, secure=args.secure,

@@ -27,7 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from uav_aca.schemas import Scenario
+from uav_aca.schemas import WORLD, Scenario
 from uav_aca.services.avoidance import step as avoidance
 from uav_aca.services.conflict import step as conflict
 from uav_aca.services.estimation import step as estimation
@@ -35,8 +35,6 @@ from uav_aca.services.perception import step as perception
 from uav_aca.services.sim import step as sim
 from uav_aca.services.viz import step as viz
 
-WORLD = "world"
-"""The vehicle chunk of services that belong to no vehicle (the sim)."""
 
 PIPELINE = ("perception", "estimation", "conflict", "avoidance")
 """The per-vehicle services on the avoidance loop (the sim waits for their commands)."""

@@ -145,3 +145,24 @@ def test_kernel_cache_files_are_named_after_the_module_the_kernel_was_imported_a
     from uav_aca.services.kernels.geometry import _detect_loop
 
     assert _detect_loop._cache._cache_file._index_name.startswith("uav_aca.services.kernels.geometry._detect_loop-")
+
+
+@pytest.mark.parametrize("verb", ["up", "simulate"])
+@pytest.mark.parametrize("text,field", [
+    (None, "cannot read scenario"),
+    ('name = "x"\nduration_s = "long"\n', "duration_s"),
+    ('name = "x"\nduration_s = 10.0\ndt_s = 0.1\n[separation]\nminimum_m = 150.0\nlookahead_s = 60.0\n'
+     '[[vehicles]]\nid = "world"\nposition = [0.0, 0.0, 0.0]\nvelocity = [10.0, 0.0, 0.0]\n', "reserved for the sim"),
+    ('name = "x"\nduration_s = 10.0\ndt_s = 0.1\n[separation]\nminimum_m = 150.0\nlookahead_s = 60.0\n'
+     '[[vehicles]]\nid = "@uav"\nposition = [0.0, 0.0, 0.0]\nvelocity = [10.0, 0.0, 0.0]\n', "vehicles[0].id"),
+], ids=["missing", "wrong-type", "world", "verbatim-chunk"])
+def test_a_bad_scenario_is_one_line_naming_the_field_and_exit_2(tmp_path, verb, text, field):
+    path = tmp_path / "bad.toml"
+    if text is not None:
+        path.write_text(text)
+    args = [verb, str(path)] + (["--out", str(tmp_path / "out")] if verb == "simulate" else [])
+    result = subprocess.run([sys.executable, "-m", "uav_aca.services.cli", *args], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr and field in result.stderr and result.stderr.count("\n") == 1, \
+        result.stderr

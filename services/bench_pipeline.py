@@ -111,7 +111,6 @@ class _Pipeline:
 
     def __init__(self, endpoint: str, scenario_path: Path, bus: ZenohBus, log_dir: Path):
         scenario = load_scenario(scenario_path)
-        warm(scenario, prefix="aca bench pipeline")  # the services then only load the kernels
         self.namespace = f"bench/{uuid.uuid4().hex[:8]}"
         self.vehicle = next(v.id for v in scenario.vehicles if v.equipped)
         self.children = [spawn(f"{s}-{self.vehicle}", aca(
@@ -209,6 +208,8 @@ class _Relays:
 
 def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
     """Pipeline figures and their floor, interleaved in blocks so both see the same machine."""
+    scenario = load_scenario(SCENARIO)
+    warm(scenario, prefix="aca bench pipeline")  # the services then only load the kernels
     log_dir = Path(tempfile.mkdtemp(prefix="aca-bench-"))
     children: list = []
     bus = None
@@ -217,7 +218,7 @@ def bench_pipeline(ticks: int = 1500, blocks: int = 15) -> dict:
         router = list(children)
         bus = ZenohBus(peer_config(endpoint))
         pipeline = _Pipeline(endpoint, SCENARIO, bus, log_dir)
-        _, truths = make_core("sim", load_scenario(SCENARIO)).start(None)
+        _, truths = make_core("sim", scenario).start(None)
         relays = _Relays(endpoint, bus, msgspec.json.encode(truths[0]), log_dir)
         children += pipeline.children + relays.children
         pipeline.wait_up(log_dir)

@@ -285,7 +285,7 @@ def cmd_replay(args) -> int:
     result = report.to_dict()
     differs = result["platform_differs"]
     print("platform: " + (f"not the recording's ({', '.join(differs)} differ)" if differs
-                          else "the recording's (every output must be identical)"))
+                          else "the recording's (anything but identical output is a determinism fault)"))
     print(f"compared {result['compared']} output messages: {result['identical']} identical, "
           f"{result['within']} equal within {report.bound_ulp:g} ulp (largest {result['max_ulp']:.3g} ulp), "
           f"{result['diverged']} diverged"

@@ -85,9 +85,8 @@ def equipped(scenario: Scenario) -> list[str]:
 
 
 def instances(scenario: Scenario) -> list[tuple[str, str]]:
-    """Every (service, vehicle) to run for ``scenario``: the sim, then four per equipped vehicle."""
-    if any(v.id == WORLD for v in scenario.vehicles):
-        raise ValueError(f"vehicle id {WORLD!r} is reserved for the sim")
+    """Every (service, vehicle) to run for ``scenario``: the sim, then four per equipped vehicle (a vehicle
+    is never called ``WORLD``: the scenario schema rejects it)."""
     return [("sim", WORLD)] + [(s, v) for v in equipped(scenario) for s in PER_VEHICLE]
 
 

@@ -102,12 +102,9 @@ def summarise(scenario: Scenario, truths: list[VehicleState], commands: list[Avo
     """The run's safety and manoeuvre figures (see README, `aca simulate`)."""
     series = vehicle_series(truths)
     seps = separations(scenario, series)
-    min_sep, min_pair, min_t, lost = math.inf, None, None, False
-    for pair, (t, dist, lost_mask) in seps.items():
-        k = int(np.argmin(dist))
-        if dist[k] < min_sep:
-            min_sep, min_pair, min_t = float(dist[k]), list(pair), float(t[k])
-        lost = lost or bool(lost_mask.any())
+    cpa = closest_approach(seps)
+    min_sep, min_pair, min_t = (cpa[3], list(cpa[0]), cpa[2]) if cpa else (math.inf, None, None)
+    lost = any(bool(lost_mask.any()) for _, _, lost_mask in seps.values())
     lim = scenario.limits
     by_vehicle = command_series(commands)
     roll = np.array([abs(c.roll_cmd_rad) for c in commands]) if commands else np.zeros(1)
@@ -167,13 +164,14 @@ ENCOUNTER_WINDOW_S = 40.0
 few hundred metres is lost on a route of many kilometres)."""
 
 
-def closest_approach(scenario: Scenario, series: dict[str, Series]) -> tuple[tuple[str, str], int, float]:
-    """``(pair, tick index, distance_m)`` of the run's smallest separation."""
+def closest_approach(seps: dict) -> tuple[tuple[str, str], int, float, float] | None:
+    """``(pair, tick index, t_s, distance_m)`` of the smallest separation in ``seps`` (:func:`separations`;
+    the first pair of equals); None without a pair."""
     best = None
-    for pair, (_, dist, _) in separations(scenario, series).items():
+    for pair, (t, dist, _) in seps.items():
         k = int(np.argmin(dist))
-        if best is None or dist[k] < best[2]:
-            best = (pair, k, float(dist[k]))
+        if best is None or dist[k] < best[3]:
+            best = (pair, k, float(t[k]), float(dist[k]))
     return best
 
 
@@ -190,8 +188,8 @@ def write_figures(out: Path, scenario: Scenario, truths: list[VehicleState], com
     import matplotlib.pyplot as plt
 
     series = vehicle_series(truths)
-    (own, other), k, d_min = closest_approach(scenario, series)
-    t_min = float(series[own].t_s[k])
+    seps = separations(scenario, series)
+    (own, other), k, t_min, d_min = closest_approach(seps)
     s_m = scenario.separation.minimum_m
     fig, (plan, profile) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": [1.1, 1.0]})
     window = {vid: np.abs(sr.t_s - t_min) <= ENCOUNTER_WINDOW_S for vid, sr in series.items()}
@@ -230,7 +228,7 @@ def write_figures(out: Path, scenario: Scenario, truths: list[VehicleState], com
 
     fig, ax = plt.subplots(figsize=(9, 4))
     top = 0.0
-    for pair, (t, dist, _) in separations(scenario, series).items():
+    for pair, (t, dist, _) in seps.items():
         ax.plot(t, dist, label=f"{pair[0]} - {pair[1]}")
         top = max(top, float(dist[0]))
     ax.axhline(s_m, linestyle="--", color="k", label=f"safety interval S = {s_m:.0f} m")

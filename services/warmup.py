@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import msgspec
 
 from uav_aca.schemas import Scenario
-from uav_aca.services.kernels import cache_location
+from uav_aca.services.kernels import CACHE_LOCATION
 from uav_aca.services.runtime.compiled import CompileMeter
 
 WARMUP_S = 1.0
@@ -43,7 +43,7 @@ def warm(scenario: Scenario, log=sys.stderr, prefix: str = "aca") -> Warmup:
     short = msgspec.structs.replace(scenario, duration_s=min(scenario.duration_s, max(WARMUP_S, scenario.dt_s)))
 
     def first():
-        print(f"{prefix}: compiling kernels, first run only (cache: {cache_location()})...",
+        print(f"{prefix}: compiling kernels, first run only (cache: {CACHE_LOCATION})...",
               end="", file=log, flush=True)
 
     t0 = time.perf_counter()

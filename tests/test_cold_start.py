@@ -74,9 +74,9 @@ def test_kernels_import_and_cache_with_an_unusable_home(tmp_path):
     """HOME unusable, NUMBA_CACHE_DIR unset: where the package dir is writable numba uses it, and the
     process never fails to import a kernel."""
     env = {"PATH": "/usr/bin:/bin", "HOME": "/nonexistent", "PYTHONPATH": str(ROOT)}
-    code = ("import os, uav_aca.services.kernels.geometry as g, numpy as np; from uav_aca.services.kernels import cache_location;"
+    code = ("import os, uav_aca.services.kernels.geometry as g, numpy as np; from uav_aca.services.kernels import CACHE_LOCATION;"
             "g.detect(np.zeros((1, 3)), np.ones((1, 3)), np.full((1, 3), 100.0), np.zeros((1, 3)), 10.0, 60.0);"
-            "print(cache_location())")
+            "print(CACHE_LOCATION)")
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env,
                             timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -120,7 +120,9 @@ def test_killed_service_without_a_restart_left_fails_the_launch_loudly(tmp_path)
                     victim = pid
             time.sleep(0.2)
         assert victim is not None, "avoidance process never started"
-        time.sleep(8.0)  # services up, the sim stepping
+        log = out / "logs" / "avoidance-uav2.log"  # services up, the sim stepping: avoidance has answered
+        while "first output" not in (log.read_text() if log.exists() else "") and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert proc.poll() is None
         os.kill(victim, signal.SIGKILL)
         _, stderr = proc.communicate(timeout=60)

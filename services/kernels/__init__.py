@@ -16,6 +16,7 @@ imports numba):
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import tempfile
@@ -42,34 +43,29 @@ def cache_dir(package_dir: Path, user_cache: Path, temp: Path, uid: int,
 
 def _user_cache() -> Path:
     """Where numba's user-wide locator puts its cache (numba uses appdirs' user cache dir)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    try:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    except RuntimeError:  # no home directory at all
+        return Path("/nonexistent")
     return Path(base) / "numba"
 
 
-def cache_location() -> Path:
-    """Where this process's numba cache is (for messages: numba decides per source file)."""
+def configure() -> Path:
+    """Set ``NUMBA_CACHE_DIR`` where numba's own locators have nowhere to write; where the cache is."""
     chosen = os.environ.get("NUMBA_CACHE_DIR")
     if chosen:
         return Path(chosen)
-    here = Path(__file__).parent / "__pycache__"
-    return here if _writable(here) else _user_cache()
-
-
-def configure() -> None:
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return
-    try:
-        user = _user_cache()
-    except RuntimeError:  # no home directory at all
-        user = Path("/nonexistent")
-    folder = cache_dir(Path(__file__).parent, user, Path(tempfile.gettempdir()), os.getuid())
+    package, user, writable = Path(__file__).parent, _user_cache(), functools.cache(_writable)
+    folder = cache_dir(package, user, Path(tempfile.gettempdir()), os.getuid(), writable)
     if folder is None:
-        return
+        return package / "__pycache__" if writable(package / "__pycache__") else user
     os.environ["NUMBA_CACHE_DIR"] = str(folder)
     if "numba" in sys.modules:  # imported before us: make it read the variable again
         from numba.core import config
 
         config.reload_config()
+    return folder
 
 
-configure()
+CACHE_LOCATION = configure()
+"""Where this process's compiled kernels are cached (for messages)."""

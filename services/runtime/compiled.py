@@ -37,9 +37,15 @@ class CompileMeter(event.Listener):
         if self._depth == 0:
             self.seconds += time.perf_counter() - self._t0
 
-    def __enter__(self) -> "CompileMeter":
+    def start(self) -> None:
         event.register("numba:compile", self)
+
+    def stop(self) -> None:
+        event.unregister("numba:compile", self)
+
+    def __enter__(self) -> "CompileMeter":
+        self.start()
         return self
 
     def __exit__(self, *exc) -> None:
-        event.unregister("numba:compile", self)
+        self.stop()

@@ -73,6 +73,32 @@ def wait_until_up(bus: ZenohBus, namespace: str, expected: set, stop: threading.
     return False
 
 
+class _LogReport:
+    """What a service's log says as it runs: each compilation of kernels, a reject summary whenever the
+    counts changed (at most every :data:`REJECT_SUMMARY_EVERY_S`), and both at the end."""
+
+    def __init__(self, node: Node, log):
+        self.node, self.log = node, log
+        self.meter = CompileMeter()
+        self.meter.start()
+        self._compiled, self._rejects, self._at = 0, 0, -REJECT_SUMMARY_EVERY_S
+
+    def update(self, final: bool = False) -> None:
+        node, meter = self.node, self.meter
+        if meter.compiled > self._compiled:
+            print(f"{node.name}: compiled {meter.compiled - self._compiled} kernel functions "
+                  f"({meter.seconds:.1f} s compiling so far)", file=self.log, flush=True)
+            self._compiled = meter.compiled
+        total, now = sum(node.rejects.values()), time.monotonic()
+        if final:
+            print(f"{node.name}: {meter.compiled} kernel functions compiled in this process "
+                  f"({meter.seconds:.1f} s), the rest loaded from numba's cache", file=self.log, flush=True)
+            print(node.reject_summary(), file=self.log, flush=True)
+        elif total != self._rejects and now - self._at >= REJECT_SUMMARY_EVERY_S:
+            print(node.reject_summary(), file=self.log, flush=True)
+            self._rejects, self._at = total, now
+
+
 def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str, str]] = frozenset(),
           realtime: bool = False, dt_ns: int = 0, stop: threading.Event | None = None,
           log=sys.stderr, banner: str = "") -> int:
@@ -90,24 +116,7 @@ def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str,
                 live=realtime, announce=True)
     print(f"{node.name}: {banner}{'; ' if banner else ''}in: {', '.join(node.input_keys) or 'none'}; "
           f"out: {', '.join(wildcard(t, namespace) for t in core.outputs)}", file=log, flush=True)
-    meter = CompileMeter().__enter__()
-    reported = {"compiled": 0, "rejects": 0, "at": 0.0}
-
-    def report(final: bool = False) -> None:
-        """Compile time and reject counts into the log, when they changed."""
-        if meter.compiled > reported["compiled"]:
-            print(f"{node.name}: compiled {meter.compiled - reported['compiled']} kernel functions "
-                  f"({meter.seconds:.1f} s compiling so far)", file=log, flush=True)
-            reported["compiled"] = meter.compiled
-        total = sum(node.rejects.values())
-        now = time.monotonic()
-        if final:
-            print(f"{node.name}: {meter.compiled} kernel functions compiled in this process "
-                  f"({meter.seconds:.1f} s), the rest loaded from numba's cache", file=log, flush=True)
-        if final or (total != reported["rejects"] and now - reported["at"] >= REJECT_SUMMARY_EVERY_S):
-            if final or total:
-                print(node.reject_summary(), file=log, flush=True)
-            reported["rejects"], reported["at"] = total, now
+    report = _LogReport(node, log)
     if paced:
         node.last_stamp = 0  # its clock before the first tick: no input may come from far beyond it
     next_health = [0.0]
@@ -126,7 +135,7 @@ def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str,
             with bus.lock:
                 sample = node.health_sample(latency_p50_us=percentile(latency.samples_us, 0.5),
                                             latency_p99_us=percentile(latency.samples_us, 0.99))
-                report()
+                report.update()
             bus.publish(*sample)
 
     try:
@@ -163,7 +172,7 @@ def serve(core: Core, bus: ZenohBus, namespace: str, *, wait_for: set[tuple[str,
                         break
         return 0
     finally:
-        meter.__exit__()
+        report.meter.stop()
         with bus.lock:
-            report(final=True)
+            report.update(final=True)
         bus.close()

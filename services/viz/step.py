@@ -198,11 +198,10 @@ def arrow_orientation(vector) -> Quaternion:
     Shortest-arc rotation: axis x̂ × v̂ = (0, −v̂_z, v̂_y), w = 1 + x̂·v̂, then
     normalised; exactly antiparallel to +x it is the half turn about +z.
     """
-    x, y, z = (float(c) for c in vector)
-    norm = math.sqrt(x * x + y * y + z * z)
+    norm = _length(vector)
     if norm == 0.0:
         return IDENTITY
-    x, y, z = x / norm, y / norm, z / norm
+    x, y, z = (float(c) / norm for c in vector)
     # 1 + x cancels when v is nearly antiparallel to +x: (y² + z²) / (1 − x) is the same, exactly.
     w = 1.0 + x if x >= 0.0 else (y * y + z * z) / (1.0 - x)
     if w == 0.0:

@@ -171,7 +171,8 @@ def cmd_service(args) -> int:
         from uav_aca.services.mavlink.edge import EdgeConfig, serve_edge
 
         try:
-            config = EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=args.stale_after)
+            config = EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=args.stale_after,
+                                              vehicle_type=args.vehicle_type)
             pipeline = set(mavlink_instances(scenario, vehicle)[1:])
         except ValueError as exc:
             sys.exit(f"aca service mavlink: {exc}")
@@ -228,6 +229,7 @@ def cmd_up(args) -> int:
 
         try:
             up_mavlink(args.scenario, args.mavlink, vehicle=args.vehicle, stale_after_s=args.stale_after,
+                       vehicle_type=args.vehicle_type,
                        connect=args.connect, namespace=args.namespace, out=Path(args.out) if args.out else None,
                        restart=RestartPolicy(max_restarts=args.max_restarts, backoff_s=args.restart_backoff))
         except LaunchError as exc:
@@ -268,7 +270,8 @@ def cmd_autopilot(args) -> int:
 
     scenario = _load(args.scenario)
     try:
-        config = autopilot.config_from_scenario(scenario, args.vehicle, speed=args.speed)
+        config = autopilot.config_from_scenario(scenario, args.vehicle, speed=args.speed,
+                                                vehicle_type=args.vehicle_type)
     except StopIteration:
         sys.exit("aca autopilot: the scenario needs an equipped vehicle with a route and an unequipped intruder")
     conn = link.connect(args.endpoint, link.AUTOPILOT)
@@ -570,17 +573,21 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--mavlink", metavar="ENDPOINT",
                    help="fly an autopilot's vehicle over MAVLink in place of the sim (udpin:0.0.0.0:14550, ...)")
     s.add_argument("--vehicle", help="with --mavlink: the equipped vehicle the autopilot flies")
-    s.add_argument("--vehicle-type", choices=["copter"], default="copter",
-                   help="with --mavlink: copter (ArduCopter GUIDED velocity setpoints)")
+    s.add_argument("--vehicle-type", choices=["copter", "plane"], default="copter",
+                   help="with --mavlink: copter (ArduCopter GUIDED velocity setpoints) or plane (ArduPlane "
+                        "GUIDED attitude targets: the guidance law's bank and pitch rate)")
     s.add_argument("--stale-after", type=float, default=2.0, metavar="S",
                    help="with --mavlink: no GLOBAL_POSITION_INT for S seconds is a lost link (default: 2)")
     s.set_defaults(func=cmd_up)
 
-    s = sub.add_parser("autopilot", help="a test MAVLink autopilot (copter) flying a scenario with ADS-B traffic")
+    s = sub.add_parser("autopilot", help="a test MAVLink autopilot (copter or plane) flying a scenario with ADS-B "
+                                         "traffic")
     s.add_argument("scenario", help="scenario TOML file with an origin")
     s.add_argument("--endpoint", default="udpout:127.0.0.1:14550", help="pymavlink connection string")
     s.add_argument("--vehicle", help="the equipped vehicle it flies (default: the only one)")
     s.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default: 1)")
+    s.add_argument("--vehicle-type", choices=["copter", "plane"], default="copter",
+                   help="an ArduCopter-like copter (default) or an ArduPlane-like plane (the point-mass model)")
     s.set_defaults(func=cmd_autopilot)
 
     s = sub.add_parser("certs", help="a development CA and one certificate per service identity (aca up --secure)")
@@ -651,6 +658,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--endpoint", help="mavlink only: the autopilot's pymavlink connection string")
     s.add_argument("--stale-after", type=float, default=2.0, metavar="S",
                    help="mavlink only: no GLOBAL_POSITION_INT for S seconds is a lost link (default: 2)")
+    s.add_argument("--vehicle-type", choices=["copter", "plane"], default="copter",
+                   help="mavlink only: copter (velocity setpoints) or plane (attitude targets)")
     s.set_defaults(func=cmd_service)
 
     s = sub.add_parser("router", help="run a Zenoh router")

@@ -432,12 +432,13 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
 
 
 def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None, stale_after_s: float = 2.0,
-               connect: str | None = None, namespace: str = "aca", out: Path | None = None,
-               restart: RestartPolicy = RestartPolicy(), log=sys.stderr) -> None:
+               vehicle_type: str = "copter", connect: str | None = None, namespace: str = "aca",
+               out: Path | None = None, restart: RestartPolicy = RestartPolicy(), log=sys.stderr) -> None:
     """`aca up --mavlink`: an autopilot's vehicle on ``endpoint`` in place of the sim (the MAVLink edge), the
     rest of its pipeline live, until the edge has flown the scenario's duration in the autopilot's time.
 
-    ``vehicle``: the equipped vehicle the autopilot flies (default: the scenario's only one). LaunchError
+    ``vehicle``: the equipped vehicle the autopilot flies (default: the scenario's only one); ``vehicle_type``
+    what the edge commands (``copter``: velocity setpoints, ``plane``: attitude targets). LaunchError
     when a process fails for good, or the edge exits with an error.
     """
     from uav_aca.services.mavlink.edge import EdgeConfig  # pymavlink only for the runs that use it
@@ -449,7 +450,7 @@ def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None,
     vehicle = vehicle or ids[0]
     try:  # what the edge will refuse, said before anything compiles or starts
         roles = mavlink_instances(scenario, vehicle)
-        EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=stale_after_s)
+        EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=stale_after_s, vehicle_type=vehicle_type)
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
     warm(scenario, log, prefix="aca up")
@@ -476,7 +477,7 @@ def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None,
             argv = aca("service", service, "--scenario", str(scenario_path), "--connect", connect,
                        "--listen", loopback_endpoint(), "--namespace", namespace, "--vehicle", v, "--realtime")
             if service == "mavlink":
-                argv += ["--endpoint", endpoint, "--stale-after", str(stale_after_s)]
+                argv += ["--endpoint", endpoint, "--stale-after", str(stale_after_s), "--vehicle-type", vehicle_type]
             children.append(spawn(f"{service}-{v}", argv, log_dir))
             if service == "mavlink":
                 edge = children[-1]  # its exit ends the run: not restarted (a new one would start the clock anew)

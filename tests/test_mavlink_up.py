@@ -68,16 +68,21 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def fly_up(tmp_path: Path, duration_s: float, *up_options: str, **options):
-    """`aca up --mavlink udpin:...` in a process of its own, the autopilot here; (flight, exit status, edge log)."""
-    path = tmp_path / "paper_copter.toml"
-    path.write_text(COPTER_PAPER.format(duration=duration_s))
+def fly_up(tmp_path: Path, duration_s: float, *up_options: str, scenario: str = COPTER_PAPER,
+           vehicle_type: str = "copter", speed: float = SPEED, **options):
+    """`aca up --mavlink udpin:...` in a process of its own, the autopilot here; (flight, exit status, edge log).
+
+    ``scenario``: the TOML, ``{duration}`` standing for ``duration_s``."""
+    path = tmp_path / f"paper_{vehicle_type}.toml"
+    path.write_text(scenario.replace("{duration}", str(duration_s)))
     port = free_udp_port()
     up = subprocess.Popen([sys.executable, "-m", "uav_aca.services.cli", "up", str(path), "--mavlink",
-                           f"udpin:127.0.0.1:{port}", "--vehicle-type", "copter", "--out", str(tmp_path / "out"), *up_options])
+                           f"udpin:127.0.0.1:{port}", "--vehicle-type", vehicle_type, "--out", str(tmp_path / "out"),
+                           *up_options])
     conn = link.connect(f"udpout:127.0.0.1:{port}", link.AUTOPILOT)
     try:
-        flight = autopilot.fly(conn, autopilot.config_from_scenario(load_scenario(path), speed=SPEED, **options))
+        flight = autopilot.fly(conn, autopilot.config_from_scenario(load_scenario(path), speed=speed,
+                                                                     vehicle_type=vehicle_type, **options))
         status = up.wait(timeout=60)
     finally:
         conn.close()

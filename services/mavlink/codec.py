@@ -17,6 +17,10 @@ ADSB_VEHICLE           lat, lon 1e-7 deg; altitude mm;             Detection ``a
                        ver_velocity cm/s, positive UP; tslc s
 SET_POSITION_TARGET_   vx, vy, vz m/s north, east, down,           from the command's ENU velocity
 LOCAL_NED              MAV_FRAME_LOCAL_NED, velocity-only mask
+SET_ATTITUDE_TARGET    q: w, x, y, z, NED from FRD body (ZYX       roll_rad, flight path + q tau,
+                       Euler: yaw, pitch, roll); body_pitch_rate   heading_rad (all as they are:
+                       rad/s; type_mask :data:`ATTITUDE_PITCH_RATE`  see below); pitch rate rad/s
+COMMAND_LONG           DO_CHANGE_SPEED param2 m/s (airspeed)       the command's speed
 COLLISION              time_to_minimum_delta s, altitude_ and      from the assessment and track
                        horizontal_minimum_delta m
 =====================  ==========================================  ==============================
@@ -26,6 +30,10 @@ Altitudes: the scenario origin's ``alt_m`` is a height above the WGS84 ellipsoid
 ``alt + geoid_undulation_m`` (:class:`Frame`, default 0: state it for the flying site); a geometric
 (GNSS) ADS-B altitude is taken as ellipsoidal already. NED velocities are taken in the ENU frame of the
 origin: over the few kilometres of an encounter the two tangent planes differ by under 2 mrad.
+
+Angles: the stack's heading (clockwise from north), flight path (positive up) and roll (positive right
+wing down) are NED's Euler yaw, pitch and roll as they are, since NED yaw turns from north toward east
+and NED pitch raises the nose: no sign changes, only the quaternion (:func:`quaternion_from_euler`).
 """
 
 from __future__ import annotations
@@ -39,8 +47,9 @@ from uav_aca.schemas import Detection, Header, VehicleState
 from uav_aca.schemas.geodetic import Geodetic, enu_from_geodetic, geodetic_from_enu
 
 __all__ = [
-    "ADSB", "COPTER_MODES", "VELOCITY_ONLY", "Frame", "Rejected", "adsb_detection", "adsb_vehicle", "collision",
-    "copter_heartbeat",
+    "ADSB", "ATTITUDE_PITCH_RATE", "COPTER_MODES", "MODES", "PLANE_MODES", "VELOCITY_ONLY", "attitude_target",
+    "change_speed", "euler_from_quaternion", "plane_heartbeat", "quaternion_from_euler", "target_attitude",
+    "Frame", "Rejected", "adsb_detection", "adsb_vehicle", "collision", "copter_heartbeat",
     "global_position_int", "heartbeat", "icao_of", "mavlink", "own_state", "set_mode", "setpoint_velocity",
     "statustext", "threat_level", "track_id", "velocity_setpoint",
 ]
@@ -57,6 +66,20 @@ COPTER_MODES = {"guided": 4, "auto": 3, "loiter": 5, "rtl": 6, "brake": 17}
 """ArduCopter custom modes (``mode_mapping_acm``): what MAV_CMD_DO_SET_MODE's param2 and HEARTBEAT's
 custom_mode carry. PX4 takes OFFBOARD as main mode 6 and the mission as main mode 4, sub mode 4 (AUTO.MISSION)
 in param2/param3 instead; the copter edge here speaks ArduCopter."""
+
+PLANE_MODES = {"guided": 15, "auto": 10, "loiter": 12, "rtl": 11, "circle": 1}
+"""ArduPlane custom modes (pymavlink's ``mode_mapping_apm``): GUIDED 15, AUTO 10, LOITER 12."""
+
+MODES = {"copter": COPTER_MODES, "plane": PLANE_MODES}
+"""The custom modes of each ``--vehicle-type``."""
+
+ATTITUDE_PITCH_RATE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                       | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+                       | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+"""SET_ATTITUDE_TARGET type mask (69): fly the attitude and the body pitch rate; ignore the roll and yaw
+rates (the guidance law commands a bank angle, not a roll rate, and its turns are coordinated) and the
+throttle (the law commands a speed, which a throttle needs an engine model to become: it goes as
+DO_CHANGE_SPEED to the autopilot's own speed loop, TECS on ArduPlane)."""
 
 _ADSB_POSITION = mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE
 _ADSB_VELOCITY = mavlink.ADSB_FLAGS_VALID_HEADING | mavlink.ADSB_FLAGS_VALID_VELOCITY
@@ -193,6 +216,50 @@ def setpoint_velocity(setpoint) -> list[float] | None:
     return v if all(math.isfinite(x) for x in v) else None
 
 
+def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> list[float]:
+    """[w, x, y, z] of the rotation NED from FRD body by ZYX Euler angles (yaw, then pitch, then roll)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+def euler_from_quaternion(q) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) rad of a unit [w, x, y, z] (:func:`quaternion_from_euler`'s inverse; pitch in
+    [-pi/2, pi/2], roll and yaw in (-pi, pi])."""
+    w, x, y, z = q
+    sin_pitch = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)), math.asin(sin_pitch),
+            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def attitude_target(roll_rad: float, pitch_rad: float, heading_rad: float, pitch_rate_radps: float,
+                    time_boot_ms: int, target_system: int, target_component: int):
+    """SET_ATTITUDE_TARGET: bank ``roll_rad``, pitch ``pitch_rad``, yaw the heading (clockwise from north,
+    NED's yaw), body pitch rate ``pitch_rate_radps`` (:data:`ATTITUDE_PITCH_RATE`: no throttle)."""
+    return mavlink.MAVLink_set_attitude_target_message(
+        time_boot_ms, target_system, target_component, ATTITUDE_PITCH_RATE,
+        quaternion_from_euler(roll_rad, pitch_rad, heading_rad), 0.0, pitch_rate_radps, 0.0, 0.0)
+
+
+def target_attitude(target) -> tuple[float, float, float, float] | None:
+    """(roll, pitch, heading, pitch rate) an :func:`attitude_target` asks for (the autopilot's side), or None
+    for another type mask, a quaternion that is not a unit one (1e-3), or a number that is not finite."""
+    q = [float(c) for c in target.q]
+    if target.type_mask != ATTITUDE_PITCH_RATE or not all(map(math.isfinite, [*q, target.body_pitch_rate])):
+        return None
+    if abs(math.fsum(c * c for c in q) - 1.0) > 1e-3:
+        return None
+    return (*euler_from_quaternion(q), float(target.body_pitch_rate))
+
+
+def change_speed(speed_mps: float, target_system: int, target_component: int):
+    """COMMAND_LONG MAV_CMD_DO_CHANGE_SPEED: airspeed (param1 0) ``speed_mps``, throttle unchanged (-1)."""
+    return mavlink.MAVLink_command_long_message(
+        target_system, target_component, mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 0, speed_mps, -1, 0, 0, 0, 0)
+
+
 def threat_level(level: int) -> int:
     """MAV_COLLISION_THREAT_LEVEL of an assessment's: clear -> NONE, proximate -> LOW, conflict or
     emergency -> HIGH."""
@@ -225,13 +292,21 @@ def copter_heartbeat(mode: str):
                                              mavlink.MAV_STATE_ACTIVE, 3)
 
 
+def plane_heartbeat(mode: str):
+    """An ArduPlane's HEARTBEAT (MAV_TYPE_FIXED_WING) in custom mode ``mode`` (:data:`PLANE_MODES`)."""
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PLANE_MODES[mode],
+                                             mavlink.MAV_STATE_ACTIVE, 3)
+
+
 def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE):
     """STATUSTEXT: at most 50 bytes of ``text`` (MAVLink's limit; longer is cut)."""
     return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
 
 
-def set_mode(mode: str, target_system: int, target_component: int):
-    """COMMAND_LONG MAV_CMD_DO_SET_MODE to an ArduCopter custom mode (:data:`COPTER_MODES`)."""
+def set_mode(mode: str, target_system: int, target_component: int, modes: dict = COPTER_MODES):
+    """COMMAND_LONG MAV_CMD_DO_SET_MODE to a custom mode of ``modes`` (:data:`COPTER_MODES`,
+    :data:`PLANE_MODES`)."""
     return mavlink.MAVLink_command_long_message(
         target_system, target_component, mavlink.MAV_CMD_DO_SET_MODE, 0,
-        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODES[mode], 0, 0, 0, 0, 0)
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes[mode], 0, 0, 0, 0, 0)

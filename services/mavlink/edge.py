@@ -18,6 +18,20 @@ Firmware: ArduCopter takes the velocity setpoint in GUIDED (custom mode 4) and f
 (3); PX4 takes the same setpoint in OFFBOARD (main mode 6), which it leaves below 2 Hz of setpoints, and
 its mission in AUTO.MISSION. This edge commands ArduCopter's modes (``--vehicle-type copter``).
 
+``--vehicle-type plane`` (ArduPlane: GUIDED 15, AUTO 10, LOITER 12) flies the guidance law's own commands
+instead: SET_ATTITUDE_TARGET (:data:`codec.ATTITUDE_PITCH_RATE`) with the bank command as the roll, the
+pitch ``flight path + q tau`` (the path angle the law steers to: ``q = (gamma_c - gamma) / tau`` beyond
+the dead-band, angle of attack left to the autopilot) and the heading as the yaw, the pitch-rate command
+``q`` as the body pitch rate; the speed command as MAV_CMD_DO_CHANGE_SPEED (airspeed) on entering GUIDED
+and whenever it moves by ``speed_step_mps``. ArduPlane takes SET_ATTITUDE_TARGET in GUIDED only
+(``GCS_MAVLINK_Plane::handle_set_attitude_target``, read in ArduPilot's source: with the attitude not
+ignored it flies the quaternion's Euler roll and pitch, the rate fields serve only as flags, the thrust
+as its throttle unless THROTTLE_IGNORE, which hands the throttle to TECS and its airspeed target). The
+release that began taking it and the timeout after which GUIDED stops flying a silent target are not
+verified here. PX4 takes attitude setpoints in fixed-wing OFFBOARD (not tried here: its modes are not
+the ones this edge commands). Firmware that takes neither is flown by MAV_CMD_GUIDED_CHANGE_HEADING,
+DO_CHANGE_SPEED and DO_CHANGE_ALTITUDE (ArduPlane GUIDED); this edge does not send those.
+
 Time: the stack's stamps are the autopilot's. The first GLOBAL_POSITION_INT's ``time_boot_ms`` is the
 scenario's t = 0, and each own state is stamped on the scenario's tick grid, ``round((time_boot_ms -
 first) / dt) * dt``; a state on a tick already published (or before it: the autopilot rebooted) is
@@ -60,6 +74,7 @@ IGNORED_SYSTEM = "a second system id"
 IGNORED_COMPONENT = "a component other than the autopilot's"
 GARBAGE = "bytes that are no MAVLink message"
 BEFORE_AUTOPILOT = "a message before the autopilot's HEARTBEAT"
+SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 OLD_TICK = "GLOBAL_POSITION_INT: `time_boot_ms` not after the last tick"
 
 
@@ -79,10 +94,24 @@ class EdgeConfig:
     heartbeat_period_ns: int = 1_000_000_000
     collision_period_ns: int = 1_000_000_000
     contingency_mode: str = "loiter"
+    vehicle_type: str = "copter"
+    """``copter`` (velocity setpoints) or ``plane`` (attitude targets): :data:`codec.MODES`'s keys."""
+    tau_s: float = 1.0
+    """The guidance law's manoeuvre delay constant: the plane's pitch target leads its path by ``q tau``."""
+    speed_step_mps: float = 0.5
+    """The plane's DO_CHANGE_SPEED is sent again once the speed command has moved this far."""
+
+    def __post_init__(self) -> None:
+        if self.vehicle_type not in codec.MODES:
+            raise ValueError(f"vehicle type {self.vehicle_type!r}: not one of {sorted(codec.MODES)}")
+
+    @property
+    def modes(self) -> dict:
+        return codec.MODES[self.vehicle_type]
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str, *, stale_after_s: float = 2.0,
-                      geoid_undulation_m: float = 0.0) -> "EdgeConfig":
+                      geoid_undulation_m: float = 0.0, vehicle_type: str = "copter") -> "EdgeConfig":
         """The scenario's origin places the frame; its ADS-B sensor's noise figures (or the defaults) are the
         detections'; the edge ends at the scenario's duration in the autopilot's time."""
         if not isinstance(scenario.origin, Geodetic):
@@ -92,7 +121,8 @@ class EdgeConfig:
         return cls(vehicle=vehicle, frame=Frame(origin=scenario.origin, geoid_undulation_m=geoid_undulation_m),
                    dt_ns=dt_ns, end_ns=round(scenario.duration_s / scenario.dt_s) * dt_ns,
                    position_std_m=sensor.position_std_m, velocity_std_mps=sensor.velocity_std_mps,
-                   stale_after_ns=round(stale_after_s * 1e9))
+                   stale_after_ns=round(stale_after_s * 1e9), vehicle_type=vehicle_type,
+                   tau_s=scenario.limits.tau_s)
 
 
 @dataclass(frozen=True)
@@ -118,6 +148,10 @@ class EdgeState:
     """The autopilot's HEARTBEAT has said GUIDED since the edge asked for it."""
     velocity: list | None = None
     """The latest command's velocity while guided: what the setpoint re-send flies."""
+    attitude: tuple | None = None
+    """A plane's: the latest attitude target while guided (roll, pitch, heading, pitch rate), re-sent so."""
+    speed_mps: float | None = None
+    """A plane's: the airspeed of the last DO_CHANGE_SPEED while guided."""
     time_boot_ms: int = 0
     """The autopilot's time of the latest own state (setpoints carry it: the state they answer)."""
     seen_ns: int | None = None
@@ -162,21 +196,20 @@ def receive(state: EdgeState, msg, config: EdgeConfig, now_ns: int) -> Step:
         if kind == "ATTITUDE" and math.isfinite(msg.roll):
             return replace(state, roll_rad=msg.roll), [], []
         if kind == "HEARTBEAT":
-            return _autopilot_mode(state, msg.custom_mode)
+            return _autopilot_mode(state, msg.custom_mode, config.modes)
     except Rejected as exc:
         return _ignored(state, str(exc)), [], []
     return state, [], []
 
 
-def _autopilot_mode(state: EdgeState, custom_mode: int) -> Step:
+def _autopilot_mode(state: EdgeState, custom_mode: int, modes: dict) -> Step:
     """Who flies: once the autopilot has said GUIDED, any other mode while the edge avoids is the pilot's
     (or a failsafe's) choice, never overruled; the edge stands by until the vehicle is back in AUTO."""
-    modes = codec.COPTER_MODES
     if state.mode == "guided" and custom_mode == modes["guided"]:
         return replace(state, guided_seen=True), [], []
     if state.mode == "guided" and state.guided_seen:
         name = next((n for n, m in modes.items() if m == custom_mode), str(custom_mode)).upper()
-        return (replace(state, mode="overridden", velocity=None, guided_seen=False), [],
+        return (replace(state, mode="overridden", velocity=None, attitude=None, speed_mps=None, guided_seen=False), [],
                 [codec.statustext(f"DAA: {name} taken over, standing by", mavlink.MAV_SEVERITY_WARNING)])
     if state.mode == "overridden" and custom_mode == modes["auto"]:
         return replace(state, mode="mission"), [], []
@@ -199,18 +232,23 @@ def _own_state(state: EdgeState, gpi, config: EdgeConfig, now_ns: int) -> Step:
     mav = []
     if state.mode == "contingency":
         mav = [codec.statustext("DAA: MAVLink back, handing over to the mission"),
-               codec.set_mode("auto", state.system, AUTOPILOT)]
+               codec.set_mode("auto", state.system, AUTOPILOT, config.modes)]
     state = replace(state, boot0_ms=boot0, tick=tick, seq=state.seq + 1, own=own, traffic={},
                     time_boot_ms=gpi.time_boot_ms, seen_ns=now_ns,
                     mode="mission" if state.mode == "contingency" else state.mode)
     return state, [(Slot("truth", config.vehicle), own), (Slot("detections", config.vehicle), detections)], mav
 
 
-def command(state: EdgeState, cmd: AvoidanceCommand) -> tuple[EdgeState, list]:
-    """The stack's command: into GUIDED when it avoids, a setpoint now, back to AUTO when it is nominal."""
+def command(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig | None = None) -> tuple[EdgeState, list]:
+    """The stack's command: into GUIDED when it avoids, a setpoint now, back to AUTO when it is nominal.
+
+    ``config`` says the vehicle type: without one, a copter's (its setpoint needs nothing of the config).
+    """
     if (state.boot0_ms is None or state.mode in ("contingency", "overridden")
-            or not all(map(math.isfinite, cmd.velocity))):
+            or not all(map(math.isfinite, (*cmd.velocity, cmd.roll_cmd_rad, cmd.pitch_rate_cmd_radps,
+                                           cmd.speed_cmd_mps)))):
         return state, []
+    modes = codec.COPTER_MODES if config is None else config.modes
     target = (state.system, AUTOPILOT)
     mav = []
     # A contingency command (the stack's own inputs stale) is flown where the stack has the vehicle; in the
@@ -218,15 +256,32 @@ def command(state: EdgeState, cmd: AvoidanceCommand) -> tuple[EdgeState, list]:
     if cmd.mode in AVOIDING or (cmd.mode == "contingency" and state.mode == "guided"):
         if state.mode == "mission":
             threat = cmd.threat_track_id if isinstance(cmd.threat_track_id, str) else "traffic"
-            mav += [codec.set_mode("guided", *target), codec.statustext(f"DAA: avoiding {threat}, GUIDED")]
+            mav += [codec.set_mode("guided", *target, modes), codec.statustext(f"DAA: avoiding {threat}, GUIDED")]
         # The setpoint answers the own state the command answers: its autopilot time (to the tick).
         boot_ms = state.boot0_ms + cmd.header.stamp_ns // 1_000_000
+        if config is not None and config.vehicle_type == "plane":
+            state, setpoint = _plane_setpoint(state, cmd, config, boot_ms)
+            return replace(state, mode="guided"), mav + setpoint
         mav.append(codec.velocity_setpoint(cmd.velocity, boot_ms, *target))
         return replace(state, mode="guided", velocity=list(cmd.velocity)), mav
     if cmd.mode == "nominal" and state.mode == "guided":
-        mav += [codec.set_mode("auto", *target), codec.statustext("DAA: route rejoined, AUTO")]
-        return replace(state, mode="mission", velocity=None, guided_seen=False), mav
+        mav += [codec.set_mode("auto", *target, modes), codec.statustext("DAA: route rejoined, AUTO")]
+        return replace(state, mode="mission", velocity=None, attitude=None, speed_mps=None, guided_seen=False), mav
     return state, mav
+
+
+def _plane_setpoint(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig,
+                    boot_ms: int) -> tuple[EdgeState, list]:
+    """The attitude target of the command's bank and pitch rate, and its speed when it has moved."""
+    target = (state.system, AUTOPILOT)
+    q = cmd.pitch_rate_cmd_radps
+    attitude = (cmd.roll_cmd_rad, state.own.flight_path_rad + q * config.tau_s, state.own.heading_rad, q)
+    mav = [codec.attitude_target(*attitude, boot_ms, *target)]
+    speed = state.speed_mps
+    if speed is None or abs(cmd.speed_cmd_mps - speed) >= config.speed_step_mps:
+        speed = cmd.speed_cmd_mps
+        mav.append(codec.change_speed(speed, *target))
+    return replace(state, attitude=attitude, speed_mps=speed), mav
 
 
 def assessment(state: EdgeState, msg: ConflictAssessment, config: EdgeConfig, now_ns: int) -> tuple[EdgeState, list]:
@@ -259,19 +314,22 @@ def timer(state: EdgeState, config: EdgeConfig, now_ns: int) -> tuple[EdgeState,
         return state, mav
     target = (state.system, AUTOPILOT)
     if state.seen_ns is not None and now_ns - state.seen_ns > config.stale_after_ns and state.mode != "contingency":
-        mav += [codec.set_mode(config.contingency_mode, *target),
+        mav += [codec.set_mode(config.contingency_mode, *target, config.modes),
                 codec.statustext(f"DAA: MAVLink stale, {config.contingency_mode.upper()}",
                                  mavlink.MAV_SEVERITY_WARNING)]
-        return replace(state, mode="contingency", velocity=None, guided_seen=False), mav
+        return replace(state, mode="contingency", velocity=None, attitude=None, speed_mps=None, guided_seen=False), mav
     if state.mode == "guided" and now_ns - state.setpoint_ns >= config.setpoint_period_ns:
-        mav.append(codec.velocity_setpoint(state.velocity, state.time_boot_ms, *target))
+        if state.attitude is not None:
+            mav.append(codec.attitude_target(*state.attitude, state.time_boot_ms, *target))
+        else:
+            mav.append(codec.velocity_setpoint(state.velocity, state.time_boot_ms, *target))
         state = replace(state, setpoint_ns=now_ns)
     return state, mav
 
 
 def sent_setpoint(state: EdgeState, mav: list, now_ns: int) -> EdgeState:
     """The re-send clock restarts with every setpoint sent."""
-    if any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in mav):
+    if any(m.get_type() in SETPOINTS for m in mav):
         return replace(state, setpoint_ns=now_ns)
     return state
 
@@ -307,7 +365,7 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
     def on_input(slot: Slot, msg) -> None:
         now = time.monotonic_ns()
         if slot.topic == "command":
-            state, mav = command(shell["state"], msg)
+            state, mav = command(shell["state"], msg, config)
             state = sent_setpoint(state, mav, now)
         else:
             state, mav = assessment(shell["state"], msg, config, now)

@@ -1,15 +1,17 @@
 """The plane's MAVLink: the attitude quaternion, type mask and modes in the codec, the edge's attitude targets."""
 
 import math
+from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from pymavlink import mavutil
 from pymavlink.quaternion import Quaternion
 
-from uav_aca.schemas import AvoidanceCommand, Header
+from uav_aca.schemas import AvoidanceCommand, Header, load_scenario
 from uav_aca.schemas.geodetic import Geodetic
-from uav_aca.services.mavlink import codec, edge
+from uav_aca.services.mavlink import autopilot, codec, edge
 from uav_aca.services.mavlink.codec import Frame, mavlink
 from uav_aca.services.mavlink.edge import EdgeConfig, EdgeState
 
@@ -165,3 +167,60 @@ def test_plane_command_with_a_nan_is_not_flown():
     state = flying()
     for bad in (command("avoid", roll=math.nan), command("avoid", q=math.inf), command("avoid", speed=math.nan)):
         assert edge.command(state, bad, CONFIG) == (state, [])
+
+
+# --- the test autopilot's plane ------------------------------------------------------------------------------
+
+PAPER = load_scenario(Path(__file__).parents[1] / "deploy" / "scenarios" / "paper_geodetic.toml")
+
+
+def plane():
+    return autopilot.Plane(autopilot.config_from_scenario(PAPER, vehicle_type="plane"))
+
+
+def fly(craft, mode, seconds, t0=0.0, target=None):
+    """``seconds`` of ``mode``; ``target`` (an attitude target) received at every step."""
+    for k in range(round(seconds / 0.05)):
+        if target is not None:
+            assert craft.setpoint(target, t0 + k * 0.05)
+        craft.step(mode, t0 + k * 0.05)
+
+
+def test_plane_guided_flies_the_target_bank_then_levels_after_3_s_silent():
+    craft = plane()
+    target = codec.attitude_target(math.radians(20.0), 0.0, craft.heading, 0.0, 0, 1, 1)
+    assert craft.setpoint(from_(target), 0.0)
+    fly(craft, "guided", 2.9)
+    # The 0.5 s roll lag settled to within exp(-2.9 / 0.5) = 0.3 %; a coordinated turn at 20 deg of bank and
+    # 40 m/s: g tan(20 deg) / 40 = 0.0892 rad/s.
+    assert craft.roll == pytest.approx(math.radians(20.0), rel=4e-3)
+    heading = craft.heading
+    craft.step("guided", 2.9)
+    assert craft.heading - heading == pytest.approx(9.80665 * math.tan(math.radians(20.0)) / 40.0 * 0.05, rel=5e-3)
+    fly(craft, "guided", 3.0, t0=3.05)  # silent for over 3 s: wings level
+    assert abs(craft.roll) < math.radians(1.0)
+
+
+def test_plane_guided_pitch_rate_and_speed_and_refusals():
+    craft = plane()
+    assert craft.command(from_(codec.change_speed(35.0, 1, 1)), "guided")
+    climb = from_(codec.attitude_target(0.0, 0.05, craft.heading, 0.02, 0, 1, 1))
+    fly(craft, "guided", 1.0, target=climb)
+    assert craft.gamma == pytest.approx(0.02, rel=1e-6)  # q = 0.02 rad/s (float32) for 1 s
+    level = from_(codec.attitude_target(0.0, 0.02, craft.heading, 0.0, 0, 1, 1))
+    fly(craft, "guided", 9.0, t0=1.0, target=level)  # 10 s of the 3 s speed lag: 40 -> 35 + 5 exp(-10 / 3)
+    assert craft.speed == pytest.approx(35.0 + 5.0 * math.exp(-10.0 / 3.0), rel=1e-9)
+    nan = codec.attitude_target(0.0, 0.0, 0.0, 0.0, 0, 1, 1)
+    nan.type_mask = 0
+    assert not craft.setpoint(nan, 0.0)
+    assert not craft.command(from_(codec.set_mode("auto", 1, 1, codec.PLANE_MODES)), "guided")
+
+
+def test_plane_auto_rejoins_its_route_and_loiter_circles():
+    craft = plane()
+    craft.p = craft.p + np.array([0.0, 200.0, 0.0])  # 200 m north of the eastward leg
+    fly(craft, "auto", 60.0)
+    assert abs(craft.p[1]) < 5.0 and abs(craft.p[2] - 1000.0) < 1.0
+    assert math.degrees(craft.heading) == pytest.approx(90.0, abs=1.0)
+    fly(craft, "loiter", 30.0)
+    assert craft.roll == pytest.approx(math.radians(30.0), abs=1e-6)  # the bank limit: a circle

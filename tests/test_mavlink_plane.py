@@ -90,7 +90,8 @@ def test_plane_modes_heartbeat_and_change_speed():
     for name, number in codec.PLANE_MODES.items():
         assert mavutil.mode_mapping_apm[number] == name.upper()
     hb = codec.plane_heartbeat("guided")
-    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 15)
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_FIXED_WING,
+                                                        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 15)
     mode = codec.set_mode("auto", 1, 1, codec.PLANE_MODES)
     assert (mode.command, mode.param2) == (mavlink.MAV_CMD_DO_SET_MODE, 10)
     speed = codec.change_speed(38.5, 1, 1)

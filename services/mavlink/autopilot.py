@@ -1,4 +1,5 @@
-"""A small MAVLink autopilot for tests: an ArduCopter-like or ArduPlane-like vehicle and the ADS-B traffic it hears.
+"""A small MAVLink autopilot for tests: an ArduCopter-like or ArduPlane-like vehicle and the ADS-B traffic
+it hears.
 
 It speaks MAVLink 2 (``common``) on a pymavlink link, as system 1, component MAV_COMP_ID_AUTOPILOT1.
 

@@ -17,10 +17,11 @@ ADSB_VEHICLE           lat, lon 1e-7 deg; altitude mm;             Detection ``a
                        ver_velocity cm/s, positive UP; tslc s
 SET_POSITION_TARGET_   vx, vy, vz m/s north, east, down,           from the command's ENU velocity
 LOCAL_NED              MAV_FRAME_LOCAL_NED, velocity-only mask
-SET_ATTITUDE_TARGET    q: w, x, y, z, NED from FRD body (ZYX       roll_rad, flight path + q tau,
-                       Euler: yaw, pitch, roll); body_pitch_rate   heading_rad (all as they are:
-                       rad/s; type_mask :data:`ATTITUDE_PITCH_RATE`  see below); pitch rate rad/s
-COMMAND_LONG           DO_CHANGE_SPEED param2 m/s (airspeed)       the command's speed
+SET_ATTITUDE_TARGET    q [w, x, y, z]: NED from FRD body, ZYX      roll: the bank command; pitch:
+                       Euler (yaw, pitch, roll); body_pitch_rate   flight path + q tau; yaw: the
+                       rad/s; type_mask ATTITUDE_PITCH_RATE (69)   heading; the pitch-rate command
+COMMAND_LONG           DO_CHANGE_SPEED: param1 0 (airspeed),       the command's speed, m/s
+                       param2 m/s, param3 -1 (throttle as is)
 COLLISION              time_to_minimum_delta s, altitude_ and      from the assessment and track
                        horizontal_minimum_delta m
 =====================  ==========================================  ==============================

@@ -2,6 +2,7 @@
 encounter (deploy/scenarios/paper_geodetic.toml, paper.toml on the Earth) flown on the point-mass model from
 the edge's attitude targets, its intruder ADS-B traffic, end to end across processes over Zenoh."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -20,9 +21,9 @@ SPEED = 3.0
 
 
 @pytest.mark.timeout(240)
-def test_paper_encounter_flown_by_a_plane_over_mavlink(tmp_path):
+def test_paper_encounter_flown_by_a_plane_over_mavlink_with_garbage_and_a_second_system(tmp_path):
     assert "{duration}" in PLANE_PAPER and "stamp_lead_ticks" in PLANE_PAPER and 'kind = "adsb"' in PLANE_PAPER
-    flight, status, log = fly_up(tmp_path, 100.0, scenario=PLANE_PAPER, vehicle_type="plane", speed=SPEED)
+    flight, status, log = fly_up(tmp_path, 100.0, scenario=PLANE_PAPER, vehicle_type="plane", speed=SPEED, noise=True)
     assert flight.heard_companion and status == 0
     # Resolved: no loss of separation, GUIDED (15) on entering avoidance, AUTO (10) once the route is rejoined.
     assert flight.min_separation_m > 150.0
@@ -53,3 +54,6 @@ def test_paper_encounter_flown_by_a_plane_over_mavlink(tmp_path):
     assert 0.8 < heartbeat_hz < 1.2
     assert p99 < 500.0
     assert flight.setpoints_refused == 0
+    # Garbage and a second system's HEARTBEAT and position every second: ignored and counted, never flown.
+    counts = re.findall(r"ignored (\{.*\})", log)[-1]
+    assert "a second system id" in counts and "bytes that are no MAVLink message" in counts

@@ -177,8 +177,15 @@ def cmd_service(args) -> int:
             sys.exit(f"aca service mavlink: {exc}")
         if not args.endpoint:
             sys.exit("aca service mavlink: --endpoint (a pymavlink connection string) is required")
-        return serve_edge(config, args.endpoint, ZenohBus(_zenoh_config(args)), args.namespace, wait_for=pipeline,
-                          stop=stop)
+        bus = ZenohBus(_zenoh_config(args))
+        if not args.record:
+            return serve_edge(config, args.endpoint, bus, args.namespace, wait_for=pipeline, stop=stop)
+        from uav_aca.services.mavlink.recording import recording
+
+        with recording(bus, args.namespace, args.record, scenario_path=args.scenario, config=config,
+                       endpoint=args.endpoint) as journal:
+            return serve_edge(config, args.endpoint, bus, args.namespace, wait_for=pipeline, stop=stop,
+                              journal=journal)
     try:
         core = make_core(args.name, scenario, vehicle)
     except ValueError as exc:
@@ -229,6 +236,7 @@ def cmd_up(args) -> int:
         try:
             up_mavlink(args.scenario, args.mavlink, vehicle=args.vehicle, stale_after_s=args.stale_after,
                        connect=args.connect, namespace=args.namespace, out=Path(args.out) if args.out else None,
+                       record=args.record,
                        restart=RestartPolicy(max_restarts=args.max_restarts, backoff_s=args.restart_backoff))
         except LaunchError as exc:
             print(f"aca up: FAILED: {exc}", file=sys.stderr)
@@ -364,10 +372,32 @@ def cmd_inspect(args) -> int:
     return 0
 
 
+def _replay_link(path: str, as_json: bool) -> int:
+    """`aca replay --mavlink`: exit 0 when every frame and bus message the edge made is made again, 1 if not."""
+    from dataclasses import asdict
+
+    from uav_aca.services.mavlink.replay import replay_link
+    from uav_aca.services.replay import ReplayError
+
+    try:
+        result = replay_link(path)
+    except ReplayError as exc:
+        print(f"aca replay: {exc}", file=sys.stderr)
+        return 2
+    print(f"replayed {result.calls} calls into the MAVLink edge ({result.frames_in} frames in): "
+          f"{result.frames_out} frames out and {result.bus_messages} bus messages compared, "
+          + ("all identical" if result.identical else f"first difference: {result.first_difference}"))
+    if as_json:
+        print(json.dumps({**asdict(result), "identical": result.identical}))
+    return 0 if result.identical else 1
+
+
 def cmd_replay(args) -> int:
     """Rerun a recording's services from a stage and classify every output: identical, within ulps, diverged."""
     from uav_aca.services.replay import ReplayError, ReplayRunError, replay
 
+    if args.mavlink:
+        return _replay_link(args.file, args.json)
     overrides = [o for item in args.config or [] for o in item.split(",") if o]
     try:
         report = replay(args.file, stage=args.stage, overrides=overrides, in_process=args.in_process,
@@ -559,7 +589,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime", action="store_true", help="pace the sim on the wall clock instead of lockstep")
     s.add_argument("--out", help="write summary.json, trajectory.csv, figures and logs here")
     s.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
-    s.add_argument("--record", metavar="FILE.mcap", help="record every message of the run")
+    s.add_argument("--record", metavar="FILE.mcap",
+                   help="record every message of the run (with --mavlink: and every MAVLink message in and out)")
     s.add_argument("--secure", action="store_true",
                    help="TLS with mutual authentication and the router's access control (deploy/secure/)")
     s.add_argument("--certs", metavar="DIR", help="with --secure: certificates from `aca certs` (default: made in --out)")
@@ -634,6 +665,8 @@ def parser() -> argparse.ArgumentParser:
                    help=f"float tolerance in ulps for 'equal within' (default {ULP_BOUND:g})")
     s.add_argument("--strict", action="store_true", help="identical bytes only (--ulp 0)")
     s.add_argument("--json", action="store_true", help="also print the report as JSON")
+    s.add_argument("--mavlink", action="store_true",
+                   help="a recording of `aca up --mavlink --record`: its link through the MAVLink edge's core again")
     s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("service", help="run one service of one vehicle in this process")
@@ -649,6 +682,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--namespace", default="aca", help="key-expression namespace (default: aca)")
     s.add_argument("--realtime", action="store_true", help="sim only: pace on the wall clock")
     s.add_argument("--endpoint", help="mavlink only: the autopilot's pymavlink connection string")
+    s.add_argument("--record", metavar="FILE.mcap",
+                   help="mavlink only: record the namespace and the link (decoded and raw) to FILE")
     s.add_argument("--stale-after", type=float, default=2.0, metavar="S",
                    help="mavlink only: no GLOBAL_POSITION_INT for S seconds is a lost link (default: 2)")
     s.set_defaults(func=cmd_service)

@@ -433,11 +433,12 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
 
 def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None, stale_after_s: float = 2.0,
                connect: str | None = None, namespace: str = "aca", out: Path | None = None,
-               restart: RestartPolicy = RestartPolicy(), log=sys.stderr) -> None:
+               record: str | Path | None = None, restart: RestartPolicy = RestartPolicy(), log=sys.stderr) -> None:
     """`aca up --mavlink`: an autopilot's vehicle on ``endpoint`` in place of the sim (the MAVLink edge), the
     rest of its pipeline live, until the edge has flown the scenario's duration in the autopilot's time.
 
-    ``vehicle``: the equipped vehicle the autopilot flies (default: the scenario's only one). LaunchError
+    ``vehicle``: the equipped vehicle the autopilot flies (default: the scenario's only one). ``record``: the
+    edge records the namespace and its link to this MCAP file (:mod:`services.mavlink.recording`). LaunchError
     when a process fails for good, or the edge exits with an error.
     """
     from uav_aca.services.mavlink.edge import EdgeConfig  # pymavlink only for the runs that use it
@@ -477,6 +478,8 @@ def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None,
                        "--listen", loopback_endpoint(), "--namespace", namespace, "--vehicle", v, "--realtime")
             if service == "mavlink":
                 argv += ["--endpoint", endpoint, "--stale-after", str(stale_after_s)]
+                if record:
+                    argv += ["--record", str(record)]
             children.append(spawn(f"{service}-{v}", argv, log_dir))
             if service == "mavlink":
                 edge = children[-1]  # its exit ends the run: not restarted (a new one would start the clock anew)

@@ -284,12 +284,14 @@ def done(state: EdgeState, config: EdgeConfig) -> bool:
 # --- the shell ----------------------------------------------------------------------------------------------
 
 def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_for: set = frozenset(),
-               stop: threading.Event | None = None, log=sys.stderr) -> int:
+               stop: threading.Event | None = None, journal=None, log=sys.stderr) -> int:
     """Run the edge on ``endpoint`` and ``bus`` until the scenario's duration is flown or stopped.
 
     It opens the link once every service of ``wait_for`` has published its health (the stack is up), so
-    the autopilot hears the companion's HEARTBEAT only then.
+    the autopilot hears the companion's HEARTBEAT only then. ``journal``: a
+    :class:`.recording.Journal` told of every call into the core and every frame, so the run replays.
     """
+    from uav_aca.services.mavlink.recording import IN, OUT
     from uav_aca.services.runtime.node import Node
     from uav_aca.services.runtime.serve import HEALTH_PERIOD_S, wait_until_up
 
@@ -300,19 +302,26 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
                 step=lambda state, inputs: (state, []))  # not stepped by its node: the shell steps the core
     conn = None
 
-    def send(mav: list) -> None:
+    def stamp(state: EdgeState) -> int:
+        return max(state.tick, 0) * config.dt_ns
+
+    def send(mav: list, state: EdgeState, now: int) -> None:
         for m in mav:
             conn.mav.send(m)
+            if journal is not None:
+                journal.frame(OUT, m, now, stamp(state))
 
     def on_input(slot: Slot, msg) -> None:
         now = time.monotonic_ns()
+        if journal is not None:
+            journal.bus_input(slot.topic, msg, now, stamp(shell["state"]))
         if slot.topic == "command":
             state, mav = command(shell["state"], msg)
             state = sent_setpoint(state, mav, now)
         else:
             state, mav = assessment(shell["state"], msg, config, now)
         shell["state"] = state
-        send(mav)
+        send(mav, state, now)
 
     node = Node(core, bus, namespace, join=False, on_input=on_input, log=log, live=True, announce=True)
     print(f"mavlink[{v}]: {endpoint}; in: {', '.join(node.input_keys)}", file=log, flush=True)
@@ -328,13 +337,17 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
             with bus.lock:
                 state = shell["state"]
                 if msg is not None:
+                    if journal is not None:
+                        journal.frame(IN, msg, now, stamp(state))
                     state, outputs, mav = receive(state, msg, config, now)
                     for _, out in outputs:  # the node's clock: the stamps of the commands that may come
                         node.last_stamp = max(node.last_stamp, out.header.stamp_ns)
                     node.publish(outputs)
-                    send(mav)
+                    send(mav, state, now)
                 state, mav = timer(state, config, now)
-                send(mav)
+                if mav and journal is not None:
+                    journal.timer(now, stamp(state))
+                send(mav, state, now)
                 shell["state"] = state
                 finished = done(state, config)
             if time.monotonic() >= next_health or finished:

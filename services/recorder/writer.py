@@ -118,12 +118,13 @@ class RecordingWriter:
                                   media_type=media_type, data=bytes(data))
 
     # -- messages ------------------------------------------------------------------
-    def write(self, key: str, payload: bytes, receipt_ns: int) -> None:
-        """Record one sample: ``payload`` exactly as received on ``key`` at ``receipt_ns``."""
+    def write(self, key: str, payload: bytes, receipt_ns: int, log_time_ns: int | None = None) -> None:
+        """Record one sample: ``payload`` exactly as received on ``key`` at ``receipt_ns``, logged at its stamp
+        (or at ``log_time_ns``, for a payload that carries none)."""
         channel = self._channels.get(key)
         if channel is None:
             channel = self._register(key)
-        log_time, sequence = stamp_of(payload) or (receipt_ns, 0)
+        log_time, sequence = (log_time_ns, 0) if log_time_ns is not None else stamp_of(payload) or (receipt_ns, 0)
         self._mcap.add_message(channel, log_time, payload, receipt_ns, sequence)
         self.counts[key] += 1
         self.messages += 1
@@ -146,6 +147,18 @@ class RecordingWriter:
         return self._finished
 
     # -- schemas and channels -----------------------------------------------------
+    def declare(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> None:
+        """A channel outside the namespace with a JSON schema of its own (the MAVLink link's); once per topic."""
+        if topic in self._channels:
+            return
+        found = (schema_name, json.dumps(schema, separators=(",", ":"), sort_keys=True))
+        schema_id = self._schemas.get(found, 0)
+        if not schema_id:
+            schema_id = self._schemas[found] = self._mcap.register_schema(schema_name, SCHEMA_ENCODING,
+                                                                          found[1].encode())
+        self._channels[topic] = self._mcap.register_channel(topic, MESSAGE_ENCODING, schema_id)
+        self.counts[topic] = 0
+
     def schema_for(self, key: str) -> tuple[Any, str] | None:
         """``(type, schema name)`` of ``key``, or None for a schemaless channel."""
         try:

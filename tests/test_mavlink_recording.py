@@ -2,6 +2,7 @@
 tests/test_mavlink_up.py's): Foxglove-loadable schemas, every call and frame recorded, replay exact, and
 a replay that cannot match said so."""
 
+import io
 import json
 
 import jsonschema
@@ -29,7 +30,7 @@ def test_every_common_message_has_a_foxglove_loadable_schema():
 def fly(path, *, late_setpoint_ns=0):
     """What the edge shell does, call by call, journalled into ``path``: a heartbeat, own states, ADS-B
     traffic, an assessment, an avoidance command, the timer's heartbeat and setpoint re-send, garbage."""
-    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=COMPANION)
+    packer = mavlink.MAVLink(io.BytesIO(), srcSystem=1, srcComponent=COMPANION)  # the shell's conn.mav
     with open(path, "wb") as f:
         writer = RecordingWriter(f, "aca")
         writer.start()
@@ -39,7 +40,7 @@ def fly(path, *, late_setpoint_ns=0):
 
         def sent(mav):
             for m in mav:
-                m.pack(packer)
+                packer.send(m)
                 journal.frame(recording.OUT, m, now, max(state.tick, 0) * CONFIG.dt_ns)
 
         traffic = from_(codec.adsb_vehicle(0xA1B2C3, [500.0, 30.0, 110.0], [-25.0, 0.0, 0.0], FRAME))
@@ -123,10 +124,10 @@ def test_a_replay_that_does_not_match_the_recording_says_where(tmp_path):
         journal = recording.Journal(writer, CONFIG, "udpin:127.0.0.1:9")
         for ev in events:
             writer.write(recording.RAW, msgspec.json.encode(ev), ev.wall_ns, log_time_ns=ev.stamp_ns)
-        packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=COMPANION)
+        packer = mavlink.MAVLink(io.BytesIO(), srcSystem=1, srcComponent=COMPANION)
         packer.seq = sum(e.kind == "out" for e in events) % 256
         setpoint = codec.velocity_setpoint([0.0, 15.0, 0.0], 5050, 1, 1)
-        setpoint.pack(packer)
+        packer.send(setpoint)
         journal.frame(recording.OUT, setpoint, events[-1].monotonic_ns, events[-1].stamp_ns)
         writer.finish()
     result = replay_link(forged)

@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 
 from uav_aca.schemas import load_scenario
+from uav_aca.services.inspect import inspect
 from uav_aca.services.mavlink import autopilot, link
+from uav_aca.services.mavlink.replay import replay_link
 from uav_aca.services.runtime.serve import percentile
 
 # The paper's geometry (deploy/scenarios/paper.toml: near head-on, the intruder 30 m to the side and 10 m
@@ -120,9 +122,11 @@ def test_paper_encounter_over_mavlink_resolved_with_garbage_and_a_second_system(
 
 
 @pytest.mark.timeout(180)
-def test_link_lost_mid_avoidance_contingency_then_back(tmp_path):
+def test_link_lost_mid_avoidance_contingency_then_back_recorded_and_replayed(tmp_path):
     # Stale after 0.5 s of the edge's (wall) clock: 1 s of the autopilot's at 2x.
-    flight, status, log = fly_up(tmp_path, 14.0, "--stale-after", "0.5", silent_s=(6.0, 11.0))
+    record = tmp_path / "run.mcap"
+    flight, status, log = fly_up(tmp_path, 14.0, "--stale-after", "0.5", "--record", str(record),
+                                 silent_s=(6.0, 11.0))
     assert status == 0
     modes = [mode for _, mode in flight.modes]
     assert modes[:3] == ["guided", "loiter", "auto"]  # avoiding when the link went silent at 6 s; back at 11 s
@@ -130,3 +134,14 @@ def test_link_lost_mid_avoidance_contingency_then_back(tmp_path):
     assert 6.0 + 0.5 * SPEED * 0.8 <= lost < 11.0 <= back
     texts = [text for _, text in flight.statustexts]
     assert "DAA: MAVLink stale, LOITER" in texts and "DAA: MAVLink back, handing over to the mission" in texts
+    # The recording: the bus and the link, decoded and raw; replayed through the edge's core, every frame
+    # out and every bus message it published made again, byte for byte (the stale link's timer calls too).
+    channels = {c["topic"]: c["messages"] for c in inspect(record)["channels"]}
+    assert channels["mavlink/in/GLOBAL_POSITION_INT"] >= 14.0 / 0.05 - 5.0 / 0.05
+    assert channels["mavlink/out/COMMAND_LONG"] == 4 and channels["aca/uav2/truth/state"] > 100
+    assert channels["mavlink/out/SET_POSITION_TARGET_LOCAL_NED"] == len(flight.setpoint_times_s)
+    result = replay_link(record)
+    print(f"replay: {result}")
+    assert result.identical, result.first_difference
+    assert result.frames_out == sum(n for t, n in channels.items() if t.startswith("mavlink/out/"))
+    assert result.bus_messages == channels["aca/uav2/truth/state"] + channels["aca/uav2/perception/detections"]

@@ -337,9 +337,9 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
             with bus.lock:
                 state = shell["state"]
                 if msg is not None:
-                    if journal is not None:
-                        journal.frame(IN, msg, now, stamp(state))
                     state, outputs, mav = receive(state, msg, config, now)
+                    if journal is not None:  # before what it answers, at the stack's time it made
+                        journal.frame(IN, msg, now, stamp(state))
                     for _, out in outputs:  # the node's clock: the stamps of the commands that may come
                         node.last_stamp = max(node.last_stamp, out.header.stamp_ns)
                     node.publish(outputs)

@@ -11,6 +11,7 @@ so on any platform a replay that differs is a fault of the core or of the record
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,7 +74,7 @@ def replay_link(path: str | Path) -> LinkReplay:
     keys = {topic: key(topic, config.vehicle, namespace) for topic in ("truth", "detections")}
     recorded_bus = {k: bus.get(k, []) for k in keys.values()}
     published: dict[str, list[bytes]] = {k: [] for k in keys.values()}
-    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=COMPANION)
+    packer = mavlink.MAVLink(io.BytesIO(), srcSystem=1, srcComponent=COMPANION)  # sends as the shell's link
     parser = mavlink.MAVLink(None)
     encode = msgspec.json.Encoder().encode
     result, state, pending = LinkReplay(), edge.EdgeState(), []
@@ -114,7 +115,9 @@ def replay_link(path: str | Path) -> LinkReplay:
             state, mav = edge.timer(state, config, now)
         else:
             return differ(f"event {i}: unknown kind {ev.kind!r}")
-        pending = [(bytes(m.pack(packer)), m.get_type()) for m in mav]
+        for m in mav:
+            packer.send(m)
+        pending = [(bytes(m.get_msgbuf()), m.get_type()) for m in mav]
     if pending:
         return differ(f"end: the replay sent {pending[0][1]}, the recording nothing")
     for k, recorded in recorded_bus.items():

@@ -10,6 +10,7 @@ import msgspec
 from mcap.reader import make_reader
 
 from uav_aca.schemas import Assessment, ConflictAssessment, Header, check_foxglove_schema, foxglove_schema, key
+from uav_aca.services import cli
 from uav_aca.services.mavlink import codec, edge, recording
 from uav_aca.services.mavlink.codec import mavlink
 from uav_aca.services.mavlink.link import COMPANION
@@ -133,3 +134,5 @@ def test_a_replay_that_does_not_match_the_recording_says_where(tmp_path):
     result = replay_link(forged)
     assert not result.identical
     assert "the recording sent SET_POSITION_TARGET_LOCAL_NED, the replay nothing" in result.first_difference
+    assert [cli.main(["replay", str(p), "--mavlink"]) for p in (path, forged)] == [0, 1]
+    assert cli.main(["replay", str(tmp_path / "missing.mcap"), "--mavlink"]) == 2

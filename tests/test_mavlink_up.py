@@ -1,13 +1,16 @@
 """`aca up --mavlink` against the test autopilot on loopback UDP: the paper encounter flown by a copter whose
 intruder is ADS-B traffic, end to end across processes (the edge, estimation, conflict, avoidance, Zenoh)."""
 
+import json
 import re
 import socket
 import subprocess
 import sys
 from pathlib import Path
 
+import jsonschema
 import pytest
+from mcap.reader import make_reader
 
 from uav_aca.schemas import load_scenario
 from uav_aca.services.inspect import inspect
@@ -140,6 +143,12 @@ def test_link_lost_mid_avoidance_contingency_then_back_recorded_and_replayed(tmp
     assert channels["mavlink/in/GLOBAL_POSITION_INT"] >= 14.0 / 0.05 - 5.0 / 0.05
     assert channels["mavlink/out/COMMAND_LONG"] == 4 and channels["aca/uav2/truth/state"] > 100
     assert channels["mavlink/out/SET_POSITION_TARGET_LOCAL_NED"] == len(flight.setpoint_times_s)
+    with open(record, "rb") as f:  # every message of the real run valid against its channel's schema
+        reader = make_reader(f)
+        validators = {i: jsonschema.Draft202012Validator(json.loads(s.data))
+                      for i, s in reader.get_summary().schemas.items()}
+        for schema, _, message in reader.iter_messages():
+            validators[schema.id].validate(json.loads(message.data))
     result = replay_link(record)
     print(f"replay: {result}")
     assert result.identical, result.first_difference

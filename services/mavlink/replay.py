@@ -5,8 +5,9 @@ with the monotonic clock it gave (:mod:`.recording`); its ``mavlink`` metadata t
 makes the same calls on a fresh :class:`.edge.EdgeState`: each frame it produces is packed as the shell's
 connection packed it (MAVLink 2, system 1, the companion's component, the same sequence numbers) and must
 be the byte-identical frame the recording says was sent next; each bus message it publishes (own state,
-detections) must be the recorded one of its key, in order. The core is pure and takes no other input,
-so on any platform a replay that differs is a fault of the core or of the recording.
+detections) must be the recorded one of its key, in order. The core is pure and takes no other input, so
+on the recording's platform a replay that differs is a fault of the core or of the recording (elsewhere
+the geodetic conversions' libm may differ in the last place of a bus message's floats).
 """
 
 from __future__ import annotations

@@ -338,7 +338,7 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
                 state = shell["state"]
                 if msg is not None:
                     state, outputs, mav = receive(state, msg, config, now)
-                    if journal is not None:  # before what it answers, at the stack's time it made
+                    if journal is not None:  # before the frames it answers, logged at the stack time it leads to
                         journal.frame(IN, msg, now, stamp(state))
                     for _, out in outputs:  # the node's clock: the stamps of the commands that may come
                         node.last_stamp = max(node.last_stamp, out.header.stamp_ns)

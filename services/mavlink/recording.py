@@ -34,7 +34,6 @@ RAW = "mavlink/raw"
 METADATA = "mavlink"
 IN, OUT, COMMAND, ASSESSMENT, TIMER = "in", "out", "command", "assessment", "timer"
 """The kinds of :class:`LinkEvent`: a frame received, a frame sent, a bus input, a timer call."""
-BUS_INPUTS = (COMMAND, ASSESSMENT)
 
 
 def decoded_channel(direction: str, message: str) -> str:

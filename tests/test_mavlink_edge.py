@@ -85,20 +85,20 @@ def test_garbage_other_systems_and_components_are_ignored_and_counted():
 
 def test_avoidance_switches_to_guided_with_setpoints_and_back_to_auto():
     state, _, _ = run(EdgeState(), heartbeat(), gpi(5000))
-    state, mav = edge.command(state, command(0, "avoid"))
+    state, mav = edge.command(state, command(0, "avoid"), CONFIG)
     kinds = [m.get_type() for m in mav]
     assert kinds == ["COMMAND_LONG", "STATUSTEXT", "SET_POSITION_TARGET_LOCAL_NED"]
     assert mav[0].param2 == codec.COPTER_MODES["guided"] and mav[2].time_boot_ms == 5000
     assert (mav[2].vx, mav[2].vy) == (15.0, 0.0)  # north 15 m/s: the ENU [0, 15, 0]
-    state, mav = edge.command(state, command(0, "return"))
+    state, mav = edge.command(state, command(0, "return"), CONFIG)
     assert [m.get_type() for m in mav] == ["SET_POSITION_TARGET_LOCAL_NED"] and state.mode == "guided"
-    state, mav = edge.command(state, command(0, "contingency"))  # flown while the stack has the vehicle
+    state, mav = edge.command(state, command(0, "contingency"), CONFIG)  # flown while the stack has the vehicle
     assert [m.get_type() for m in mav] == ["SET_POSITION_TARGET_LOCAL_NED"] and state.mode == "guided"
-    state, mav = edge.command(state, command(0, "nominal"))
+    state, mav = edge.command(state, command(0, "nominal"), CONFIG)
     assert [m.get_type() for m in mav] == ["COMMAND_LONG", "STATUSTEXT"] and mav[0].param2 == codec.COPTER_MODES["auto"]
     assert state.mode == "mission"
-    assert edge.command(state, command(0, "contingency")) == (state, [])  # the mission is the fallback
-    state, mav = edge.command(state, command(0, "avoid", velocity=(math.nan, 0.0, 0.0)))
+    assert edge.command(state, command(0, "contingency"), CONFIG) == (state, [])  # the mission is the fallback
+    state, mav = edge.command(state, command(0, "avoid", velocity=(math.nan, 0.0, 0.0)), CONFIG)
     assert mav == [] and state.mode == "mission"
 
 
@@ -106,7 +106,7 @@ def test_timer_heartbeat_at_1_hz_setpoint_resent_and_stale_link():
     state, _, _ = run(EdgeState(), heartbeat(), gpi(5000), now=0)
     state, mav = edge.timer(state, CONFIG, 0)
     assert [m.get_type() for m in mav] == ["HEARTBEAT"]
-    state, _ = edge.command(state, command(0, "avoid"))
+    state, _ = edge.command(state, command(0, "avoid"), CONFIG)
     state = edge.sent_setpoint(state, [codec.velocity_setpoint([0, 1, 0], 0, 1, 1)], 0)
     state, mav = edge.timer(state, CONFIG, S // 20)
     assert mav == []  # 50 ms: neither a heartbeat nor a setpoint is due
@@ -115,7 +115,7 @@ def test_timer_heartbeat_at_1_hz_setpoint_resent_and_stale_link():
     state, mav = edge.timer(state, CONFIG, 2 * S + 1)  # no GLOBAL_POSITION_INT for 2 s
     assert [m.get_type() for m in mav] == ["HEARTBEAT", "COMMAND_LONG", "STATUSTEXT"]
     assert mav[1].param2 == codec.COPTER_MODES["loiter"] and state.mode == "contingency"
-    assert edge.command(state, command(0, "avoid"))[1] == []  # no setpoints over a stale link
+    assert edge.command(state, command(0, "avoid"), CONFIG)[1] == []  # no setpoints over a stale link
     state, _, mav = edge.receive(state, gpi(5100), CONFIG, 3 * S)
     assert [m.get_type() for m in mav] == ["STATUSTEXT", "COMMAND_LONG"] and state.mode == "mission"
 
@@ -164,14 +164,15 @@ def test_up_mavlink_refuses_a_scenario_it_cannot_fly_before_starting_anything():
 
 def test_the_pilot_taking_over_is_never_overruled():
     state, _, _ = run(EdgeState(), heartbeat(), gpi(5000))
-    state, _ = edge.command(state, command(0, "avoid"))
+    state, _ = edge.command(state, command(0, "avoid"), CONFIG)
     state, _, mav = run(state, heartbeat())  # still AUTO: the mode command is on its way
     assert state.mode == "guided" and mav == []
     state, _, _ = run(state, from_(codec.copter_heartbeat("guided")))
     state, _, mav = run(state, from_(codec.copter_heartbeat("loiter")))  # the pilot's switch
     assert state.mode == "overridden" and [m.text for m in mav] == ["DAA: LOITER taken over, standing by"]
-    assert edge.command(state, command(0, "avoid"))[1] == [] and edge.command(state, command(0, "nominal"))[1] == []
+    assert edge.command(state, command(0, "avoid"), CONFIG)[1] == []
+    assert edge.command(state, command(0, "nominal"), CONFIG)[1] == []
     assert edge.timer(state, CONFIG, 0)[1][0].get_type() == "HEARTBEAT" and len(edge.timer(state, CONFIG, 0)[1]) == 1
     state, _, _ = run(state, heartbeat())  # back in AUTO: the edge may avoid again
-    state, mav = edge.command(state, command(0, "avoid"))
+    state, mav = edge.command(state, command(0, "avoid"), CONFIG)
     assert state.mode == "guided" and mav[0].param2 == codec.COPTER_MODES["guided"]

@@ -239,16 +239,13 @@ def _own_state(state: EdgeState, gpi, config: EdgeConfig, now_ns: int) -> Step:
     return state, [(Slot("truth", config.vehicle), own), (Slot("detections", config.vehicle), detections)], mav
 
 
-def command(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig | None = None) -> tuple[EdgeState, list]:
-    """The stack's command: into GUIDED when it avoids, a setpoint now, back to AUTO when it is nominal.
-
-    ``config`` says the vehicle type: without one, a copter's (its setpoint needs nothing of the config).
-    """
+def command(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig) -> tuple[EdgeState, list]:
+    """The stack's command: into GUIDED when it avoids, a setpoint now, back to AUTO when it is nominal."""
     if (state.boot0_ms is None or state.mode in ("contingency", "overridden")
             or not all(map(math.isfinite, (*cmd.velocity, cmd.roll_cmd_rad, cmd.pitch_rate_cmd_radps,
                                            cmd.speed_cmd_mps)))):
         return state, []
-    modes = codec.COPTER_MODES if config is None else config.modes
+    modes = config.modes
     target = (state.system, AUTOPILOT)
     mav = []
     # A contingency command (the stack's own inputs stale) is flown where the stack has the vehicle; in the
@@ -259,7 +256,7 @@ def command(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig | None =
             mav += [codec.set_mode("guided", *target, modes), codec.statustext(f"DAA: avoiding {threat}, GUIDED")]
         # The setpoint answers the own state the command answers: its autopilot time (to the tick).
         boot_ms = state.boot0_ms + cmd.header.stamp_ns // 1_000_000
-        if config is not None and config.vehicle_type == "plane":
+        if config.vehicle_type == "plane":
             state, setpoint = _plane_setpoint(state, cmd, config, boot_ms)
             return replace(state, mode="guided"), mav + setpoint
         mav.append(codec.velocity_setpoint(cmd.velocity, boot_ms, *target))
@@ -342,12 +339,14 @@ def done(state: EdgeState, config: EdgeConfig) -> bool:
 # --- the shell ----------------------------------------------------------------------------------------------
 
 def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_for: set = frozenset(),
-               stop: threading.Event | None = None, log=sys.stderr) -> int:
+               stop: threading.Event | None = None, journal=None, log=sys.stderr) -> int:
     """Run the edge on ``endpoint`` and ``bus`` until the scenario's duration is flown or stopped.
 
     It opens the link once every service of ``wait_for`` has published its health (the stack is up), so
-    the autopilot hears the companion's HEARTBEAT only then.
+    the autopilot hears the companion's HEARTBEAT only then. ``journal``: a
+    :class:`.recording.Journal` told of every call into the core and every frame, so the run replays.
     """
+    from uav_aca.services.mavlink.recording import IN, OUT
     from uav_aca.services.runtime.node import Node
     from uav_aca.services.runtime.serve import HEALTH_PERIOD_S, wait_until_up
 
@@ -358,19 +357,26 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
                 step=lambda state, inputs: (state, []))  # not stepped by its node: the shell steps the core
     conn = None
 
-    def send(mav: list) -> None:
+    def stamp(state: EdgeState) -> int:
+        return max(state.tick, 0) * config.dt_ns
+
+    def send(mav: list, state: EdgeState, now: int) -> None:
         for m in mav:
             conn.mav.send(m)
+            if journal is not None:
+                journal.frame(OUT, m, now, stamp(state))
 
     def on_input(slot: Slot, msg) -> None:
         now = time.monotonic_ns()
+        if journal is not None:
+            journal.bus_input(slot.topic, msg, now, stamp(shell["state"]))
         if slot.topic == "command":
             state, mav = command(shell["state"], msg, config)
             state = sent_setpoint(state, mav, now)
         else:
             state, mav = assessment(shell["state"], msg, config, now)
         shell["state"] = state
-        send(mav)
+        send(mav, state, now)
 
     node = Node(core, bus, namespace, join=False, on_input=on_input, log=log, live=True, announce=True)
     print(f"mavlink[{v}]: {endpoint}; in: {', '.join(node.input_keys)}", file=log, flush=True)
@@ -387,12 +393,16 @@ def serve_edge(config: EdgeConfig, endpoint: str, bus, namespace: str, *, wait_f
                 state = shell["state"]
                 if msg is not None:
                     state, outputs, mav = receive(state, msg, config, now)
+                    if journal is not None:  # before the frames it answers, logged at the stack time it leads to
+                        journal.frame(IN, msg, now, stamp(state))
                     for _, out in outputs:  # the node's clock: the stamps of the commands that may come
                         node.last_stamp = max(node.last_stamp, out.header.stamp_ns)
                     node.publish(outputs)
-                    send(mav)
+                    send(mav, state, now)
                 state, mav = timer(state, config, now)
-                send(mav)
+                if mav and journal is not None:
+                    journal.timer(now, stamp(state))
+                send(mav, state, now)
                 shell["state"] = state
                 finished = done(state, config)
             if time.monotonic() >= next_health or finished:

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from test_mavlink_up import fly_up
 
+from uav_aca.services.inspect import inspect
+from uav_aca.services.mavlink.replay import replay_link
 from uav_aca.services.runtime.serve import percentile
 
 # The paper encounter as it is (40 m/s head-on, 30 m to the side, 10 m above, S = 150 m: unequipped closest
@@ -23,7 +25,9 @@ SPEED = 3.0
 @pytest.mark.timeout(240)
 def test_paper_encounter_flown_by_a_plane_over_mavlink_with_garbage_and_a_second_system(tmp_path):
     assert "{duration}" in PLANE_PAPER and "stamp_lead_ticks" in PLANE_PAPER and 'kind = "adsb"' in PLANE_PAPER
-    flight, status, log = fly_up(tmp_path, 100.0, scenario=PLANE_PAPER, vehicle_type="plane", speed=SPEED, noise=True)
+    record = tmp_path / "plane.mcap"
+    flight, status, log = fly_up(tmp_path, 100.0, "--record", str(record), scenario=PLANE_PAPER,
+                                 vehicle_type="plane", speed=SPEED, noise=True)
     assert flight.heard_companion and status == 0
     # Resolved: no loss of separation, GUIDED (15) on entering avoidance, AUTO (10) once the route is rejoined.
     assert flight.min_separation_m > 150.0
@@ -57,3 +61,9 @@ def test_paper_encounter_flown_by_a_plane_over_mavlink_with_garbage_and_a_second
     # Garbage and a second system's HEARTBEAT and position every second: ignored and counted, never flown.
     counts = re.findall(r"ignored (\{.*\})", log)[-1]
     assert "a second system id" in counts and "bytes that are no MAVLink message" in counts
+    # Recorded and replayed as a plane: the attitude targets and speed commands made again, byte for byte.
+    channels = {c["topic"]: c["messages"] for c in inspect(record)["channels"]}
+    assert channels["mavlink/out/SET_ATTITUDE_TARGET"] == len(flight.setpoint_times_s)
+    result = replay_link(record)
+    assert result.identical, result.first_difference
+    assert result.frames_out == sum(n for t, n in channels.items() if t.startswith("mavlink/out/"))

@@ -22,7 +22,7 @@ from msgspec import Meta, Struct
 
 from uav_aca.schemas.validate import BOUNDS
 
-__all__ = ["Geodetic", "enu_from_geodetic", "geodetic_from_enu"]
+__all__ = ["Geodetic", "enu_from_geodetic", "enu_vector_from_local", "geodetic_from_enu", "local_vector_from_enu"]
 
 
 class Geodetic(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -44,6 +44,21 @@ def geodetic_from_enu(e_m, n_m, u_m, origin: Geodetic) -> tuple[np.ndarray, np.n
     """Latitude (deg), longitude (deg, in [-180, 180]) and ellipsoidal height (m) of ENU points from ``origin``."""
     lat, lon, alt = pymap3d.enu2geodetic(*_arrays(e_m, n_m, u_m), origin.lat_deg, origin.lon_deg, origin.alt_m)
     return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64), np.asarray(alt, dtype=np.float64)
+
+
+def enu_vector_from_local(e, n, u, lat_deg, lon_deg, origin: Geodetic) -> tuple[float, float, float]:
+    """A vector (a velocity) given in the ENU axes at ``lat_deg, lon_deg``, in the axes of ``origin``'s frame.
+
+    Through ECEF: the two tangent planes differ by the angle between their verticals (1 mrad per 6.4 km).
+    """
+    x, y, z = pymap3d.enu2uvw(e, n, u, lat_deg, lon_deg)
+    return tuple(float(c) for c in pymap3d.uvw2enu(x, y, z, origin.lat_deg, origin.lon_deg))
+
+
+def local_vector_from_enu(e, n, u, lat_deg, lon_deg, origin: Geodetic) -> tuple[float, float, float]:
+    """The inverse of :func:`enu_vector_from_local`: a vector in ``origin``'s ENU axes, in those at the point."""
+    x, y, z = pymap3d.enu2uvw(e, n, u, origin.lat_deg, origin.lon_deg)
+    return tuple(float(c) for c in pymap3d.uvw2enu(x, y, z, lat_deg, lon_deg))
 
 
 def _arrays(a, b, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -255,6 +255,11 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     ADS-B id): two cooperative vehicles that track each other by id pass on
     opposite sides by the implicit rule (``kernels.cooperative``); anonymous
     (radar) tracks and every other vehicle get the non-cooperative law.
+
+    An equipped vehicle's ``dynamics`` is the model that flies its commands:
+    the point mass (``services.kernels.dynamics``, the default and the
+    Monte Carlo campaign's) or JSBSim's Cessna 172P behind an inner loop
+    (``services.sim.jsbsim_fdm``; the ``jsbsim`` extra).
     """
 
     id: Annotated[str, Meta(pattern=VEHICLE_ID_PATTERN, description=(
@@ -274,6 +279,9 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     route_geodetic: Annotated[list[Geodetic], Meta(
         max_length=MAX_ROUTE_POINTS, description="Waypoints on the Earth, flown in order (needs `origin`).")
     ] | UnsetType = UNSET
+    dynamics: Annotated[Literal["point_mass", "jsbsim"], Meta(description=(
+        "Equipped: the flight model of its commands, the point mass or JSBSim's c172p behind an inner loop."))
+    ] = "point_mass"
 
     def __post_init__(self) -> None:
         if (self.position is UNSET) == (self.position_geodetic is UNSET):
@@ -284,6 +292,8 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
             raise ValueError("`manoeuvres` are for non-cooperative vehicles (equipped = false)")
         if self.cooperative and not self.equipped:
             raise ValueError("`cooperative` vehicles are equipped (equipped = true)")
+        if self.dynamics != "point_mass" and not self.equipped:
+            raise ValueError("`dynamics` flies commands: only equipped vehicles take it (equipped = true)")
         # The ground speed is piecewise linear in time: its minimum is at a start or an end.
         speed = math.hypot(self.velocity[0], self.velocity[1])
         for t in sorted({m.start_s for m in self.manoeuvres} | {m.start_s + m.duration_s for m in self.manoeuvres}):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_aca.schemas import AvoidanceCommand, ConflictAssessment, Cylinder, Scenario, VehicleState
+from uav_aca.schemas import AvoidanceCommand, ConflictAssessment, Cylinder, Scenario, VehicleState, crc32_of
 from uav_aca.services.kernels.route import planned_path
 
 FIGURES = ("trajectory.png", "separation.png", "roll_command.png", "pitch_rate_command.png")
@@ -98,6 +98,32 @@ def route_deviation_m(scenario: Scenario, vehicle: str, position: np.ndarray) ->
     return best
 
 
+def flown(scenario: Scenario, vehicle: str, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> dict:
+    """What ``vehicle`` flew against what it was commanded: peak bank and flight-path rate (from its truths) and
+    the RMS of bank error and flight-path-rate error over the ticks it flew a command.
+
+    A tick's error pairs the command flown into a truth (``command_crc32``) with that truth: the bank command
+    (within the roll limit) minus the bank, the pitch-rate command (the guidance law's rate of the flight
+    path) minus the flight path's change over the tick per second. The errors include the response lag,
+    which the point mass has by design (``roll_tau_s``) and a flight model by its physics.
+    """
+    by_crc = {crc32_of(c): c for c in commands if c.vehicle == vehicle}
+    own = [t for t in truths if t.vehicle == vehicle]
+    dt = scenario.dt_s
+    roll_max = math.radians(scenario.limits.roll_max_deg)
+    rate = [(b.flight_path_rad - a.flight_path_rad) / dt for a, b in zip(own, own[1:])]
+    pairs = [(by_crc[b.command_crc32], b, r) for b, r in zip(own[1:], rate) if b.command_crc32 in by_crc]
+    roll_err = [min(max(c.roll_cmd_rad, -roll_max), roll_max) - b.roll_rad for c, b, _ in pairs]
+    rate_err = [c.pitch_rate_cmd_radps - r for c, _, r in pairs]
+
+    def rms(x):
+        return math.degrees(math.sqrt(sum(e * e for e in x) / len(x))) if x else 0.0
+
+    return {"max_abs_roll_deg": math.degrees(max((abs(t.roll_rad) for t in own), default=0.0)),
+            "max_abs_flight_path_rate_dps": math.degrees(max((abs(r) for r in rate), default=0.0)),
+            "roll_error_rms_deg": rms(roll_err), "pitch_rate_error_rms_dps": rms(rate_err)}
+
+
 def summarise(scenario: Scenario, truths: list[VehicleState], commands: list[AvoidanceCommand]) -> dict:
     """The run's safety and manoeuvre figures (see README, `aca simulate`)."""
     series = vehicle_series(truths)
@@ -122,6 +148,8 @@ def summarise(scenario: Scenario, truths: list[VehicleState], commands: list[Avo
             "time_in_mode_s": {m: modes.count(m) * dt for m in sorted(set(modes))},
             "first_avoidance_s": next((c.header.stamp_ns * 1e-9 for c in cmds if c.mode != "nominal"), None),
             "max_deviation_mps": float(max(c.deviation_mps for c in cmds)),
+            "dynamics": next(v.dynamics for v in scenario.vehicles if v.id == vid),
+            **flown(scenario, vid, truths, cmds),
         }
     max_roll_deg = math.degrees(float(roll.max()))
     max_pitch_dps = math.degrees(float(pitch.max()))
@@ -275,6 +303,9 @@ def format_summary(summary: dict, title: str) -> str:
     for vid, v in s["vehicles"].items():
         lines.append(f"  {vid}: time avoiding {v['time_in_mode_s'].get('avoid', 0.0):.1f} s, largest route deviation "
                      f"{v['max_route_deviation_m']:.0f} m, rejoined route: {'yes' if v['rejoined_route'] else 'NO'}")
+        lines.append(f"  {vid} flew ({v['dynamics']}): largest bank {v['max_abs_roll_deg']:.1f} deg, flight-path rate "
+                     f"{v['max_abs_flight_path_rate_dps']:.2f} deg/s; error RMS bank {v['roll_error_rms_deg']:.2f} deg, "
+                     f"pitch rate {v['pitch_rate_error_rms_dps']:.3f} deg/s")
     return "\n".join(lines)
 
 

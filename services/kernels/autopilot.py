@@ -98,14 +98,14 @@ class Limits(NamedTuple):
 class Gains(NamedTuple):
     """Loop gains (per rad, per g, per m/s of error; tuned on JSBSim's c172p at 30-60 m/s)."""
 
-    k_phi: float = 2.0
+    k_phi: float = 5.0
     ki_phi: float = 0.3
-    k_p: float = 0.4
+    k_p: float = 0.5
     roll_integral_band: float = 0.05
     k_n: float = 0.25
     ki_n: float = 0.8
     k_q: float = 0.6
-    k_beta: float = 1.0
+    k_beta: float = 2.0
     ki_beta: float = 0.5
     k_r: float = 0.4
     k_v: float = 0.08

@@ -17,7 +17,9 @@ loop turns the three commands into aileron, elevator, rudder and throttle
   elevator,
   elevator = trim − K_n e_n − K_in ∫e_n + K_q (q − q_n), e_n = n_c − n_z,
   q_n = g (n_c − cos θ cos φ) / V the body pitch rate that n_c gives
-  (pitch damping about it). q_c is first limited to ±q_max, toward
+  (pitch damping about it). Above ``alpha_max`` the load-factor error is
+  at most −K_α (α − α_max): the elevator pushes and its integral unwinds,
+  whatever the command (stall protection). q_c is first limited to ±q_max, toward
   ±γ_max at the flight-path limit (no push beyond it) and toward a
   descent when the airspeed is below V_min (a light aircraft cannot climb
   at the guidance law's 20°: it would stall first).
@@ -49,6 +51,7 @@ class Measured(NamedTuple):
     phi: float
     theta: float
     gamma: float
+    alpha: float
     p: float
     q: float
     r: float
@@ -110,6 +113,8 @@ class Gains(NamedTuple):
     k_r: float = 0.4
     k_v: float = 0.08
     ki_v: float = 0.02
+    alpha_max: float = 0.21
+    k_alpha: float = 5.0
     k_gamma: float = 0.5
     gamma_ref_band: float = 0.035
     gamma_limit_tau_s: float = 1.0
@@ -153,6 +158,8 @@ def inner_loop(m: Measured, sp: Setpoint, integ: Integrators, trim: Surfaces, li
     cos_phi = max(math.cos(m.phi), 0.1)
     n_c = (v * (rate + gains.k_gamma * (gamma_ref - m.gamma)) / G + math.cos(m.gamma)) / cos_phi
     e_n = n_c - m.nz
+    if m.alpha > gains.alpha_max:
+        e_n = min(e_n, -gains.k_alpha * (m.alpha - gains.alpha_max))
     q_n = G * (n_c - math.cos(m.theta) * math.cos(m.phi)) / v
     elevator, i_n = _pi(trim.elevator, gains.k_n * e_n - gains.k_q * (m.q - q_n), gains.ki_n * integ.nz,
                         integ.nz, e_n, dt, -1.0, 1.0, -1.0)

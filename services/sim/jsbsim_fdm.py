@@ -41,6 +41,10 @@ RATE_HZ = 120.0
 DEFAULT_ORIGIN = Geodetic(lat_deg=0.0, lon_deg=0.0, alt_m=0.0)
 """Where a scenario without an ``origin`` is put on the Earth for JSBSim."""
 FT = 0.3048
+AIRSPEED_MIN_MPS = 27.0
+"""The c172p's own speed floor, over the scenario's ``speed_min_mps`` when that is lower: its level flight at
+the loop's α limit (12°, lift coefficient 1.25 of the model's table; the table's maximum, 1.47, is at 16°) at
+1 km and its loaded 1880 lb, 27 m/s (1.07 times its 1 g stall speed there, 25 m/s)."""
 
 _CONTROLS = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm", "fcs/throttle-cmd-norm")
 
@@ -70,7 +74,8 @@ class JsbsimVehicle:
         self.tick = 0
         self.rejected = 0
         self.limits = Limits(math.radians(limits.roll_max_deg), math.radians(limits.pitch_rate_max_dps),
-                             math.radians(limits.flight_path_max_deg), limits.speed_min_mps, limits.speed_max_mps)
+                             math.radians(limits.flight_path_max_deg), max(limits.speed_min_mps, AIRSPEED_MIN_MPS),
+                             limits.speed_max_mps)
         fdm = jsbsim.FGFDMExec(None)
         fdm.load_model(AIRCRAFT)
         fdm.set_dt(self.dt)
@@ -96,7 +101,7 @@ class JsbsimVehicle:
 
     def measured(self) -> Measured:
         f = self.fdm
-        return Measured(f["attitude/phi-rad"], f["attitude/theta-rad"], f["flight-path/gamma-rad"],
+        return Measured(f["attitude/phi-rad"], f["attitude/theta-rad"], f["flight-path/gamma-rad"], f["aero/alpha-rad"],
                         f["velocities/p-rad_sec"], f["velocities/q-rad_sec"], f["velocities/r-rad_sec"],
                         f["aero/beta-rad"], f["accelerations/Nz"], f["velocities/vt-fps"] * FT)
 

@@ -62,6 +62,18 @@ def test_pitch_rate_step_is_tracked():
     assert np.abs(rate[60 + 30:]).max() < 0.2
 
 
+def test_stall_protection_holds_a_pull_at_low_speed():
+    """At 30 m/s, a 30 deg bank and the full 6 deg/s pitch rate for 20 s (the overtaken encounter's reversal,
+    held): the angle of attack stays below the lift table's peak (16 deg) and the airspeed above 25 m/s."""
+    v = JsbsimVehicle([0.0, 0.0, 1000.0], [30.0, 0.0, 0.0], VehicleLimits(), DT)
+    alpha, speed = [], []
+    for k in range(400):
+        v.fly(k, (math.radians(30.0), math.radians(6.0), 30.0))
+        alpha.append(math.degrees(v.measured().alpha))
+        speed.append(v.measured().airspeed)
+    assert max(alpha) < 15.0 and min(speed) > 25.0
+
+
 def test_bad_command_never_reaches_jsbsim():
     rows, v = _fly([(math.radians(20.0), 0.0, 40.0)] * 20)
     before = v.setpoint

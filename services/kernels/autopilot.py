@@ -17,7 +17,7 @@ loop turns the three commands into aileron, elevator, rudder and throttle
   elevator,
   elevator = trim − K_n e_n − K_in ∫e_n + K_q (q − q_n), e_n = n_c − n_z,
   q_n = g (n_c − cos θ cos φ) / V the body pitch rate that n_c gives
-  (pitch damping about it). Above ``alpha_max`` the load-factor error is
+  (pitch damping about it). Above ``alpha_max`` (13.2°) the load-factor error is
   at most −K_α (α − α_max): the elevator pushes and its integral unwinds,
   whatever the command (stall protection). q_c is first limited to ±q_max, toward
   ±γ_max at the flight-path limit (no push beyond it) and toward a
@@ -113,7 +113,7 @@ class Gains(NamedTuple):
     k_r: float = 0.4
     k_v: float = 0.08
     ki_v: float = 0.02
-    alpha_max: float = 0.21
+    alpha_max: float = 0.23
     k_alpha: float = 5.0
     k_gamma: float = 0.5
     gamma_ref_band: float = 0.035

@@ -2,8 +2,8 @@
 into a 6-DOF flight model nobody here wrote.
 
 The model is JSBSim's Cessna 172P (``c172p``, shipped in the ``jsbsim`` wheel's ``aircraft/``): a light
-aircraft whose speeds are the scenarios' UAV speeds (stall 24 m/s clean, cruise 55 m/s, 60 m/s near full
-throttle at 1 km), with no flight-control system of its own (``c172x`` carries JSBSim's autopilot), so
+aircraft whose speeds are the scenarios' UAV speeds (trimmed level at 1 km: 12.8° angle of attack at 27 m/s,
+77 % throttle at 60 m/s), with no flight-control system of its own (``c172x`` carries JSBSim's autopilot), so
 :func:`services.kernels.autopilot.inner_loop` is the only controller on its surfaces.
 
 Frames: JSBSim flies on the WGS84 Earth, north-east-down; the scenario is ENU metres from its ``origin``,
@@ -41,10 +41,10 @@ RATE_HZ = 120.0
 DEFAULT_ORIGIN = Geodetic(lat_deg=0.0, lon_deg=0.0, alt_m=0.0)
 """Where a scenario without an ``origin`` is put on the Earth for JSBSim."""
 FT = 0.3048
-AIRSPEED_MIN_MPS = 27.0
-"""The c172p's own speed floor, over the scenario's ``speed_min_mps`` when that is lower: its level flight at
-the loop's α limit (12°, lift coefficient 1.25 of the model's table; the table's maximum, 1.47, is at 16°) at
-1 km and its loaded 1880 lb, 27 m/s (1.07 times its 1 g stall speed there, 25 m/s)."""
+AIRSPEED_MIN_MPS = 28.0
+"""The c172p's own speed floor, over the scenario's ``speed_min_mps`` when that is lower. Trimmed level at 1 km
+and its loaded 1880 lb it needs 12.8° of angle of attack at 27 m/s, 8.6° at 30 and 3.5° at 40 (77 % throttle at
+60 m/s); its lift table peaks at 16°, and the loop's stall protection pushes above 13.2°."""
 
 _CONTROLS = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm", "fcs/throttle-cmd-norm")
 

@@ -73,6 +73,15 @@ def test_up_is_byte_identical_to_simulate(tmp_path, sensors):
 
 
 @pytest.mark.timeout(300)
+def test_up_flies_jsbsim_as_simulate_does(tmp_path):
+    """The sim process flies the JSBSim vehicle: the same trajectory as in-process, byte for byte."""
+    up, sim = up_and_simulate(tmp_path, scenario(tmp_path, "paper_jsbsim", duration=60.0))
+    assert (up / "trajectory.csv").read_bytes() == (sim / "trajectory.csv").read_bytes()
+    summary = json.loads((up / "summary.json").read_text())
+    assert not summary["loss_of_separation"] and summary["vehicles"]["uav2"]["dynamics"] == "jsbsim"
+
+
+@pytest.mark.timeout(300)
 def test_two_equipped_vehicles_both_avoid(tmp_path):
     path = scenario(tmp_path, "two_equipped", duration=110.0)
     out = tmp_path / "up"

@@ -38,6 +38,11 @@ def test_trimmed_start_is_the_scenario_state():
     assert abs(roll) < math.radians(0.1) and substeps(DT) == 6 and v.dt == pytest.approx(DT / 6)
 
 
+def test_an_untrimmable_start_says_so():
+    with pytest.raises(RuntimeError, match="cannot trim its c172p at the vehicle's initial 90.0 m/s"):
+        JsbsimVehicle([0.0, 0.0, 1000.0], [90.0, 0.0, 0.0], VehicleLimits(), DT)
+
+
 def test_bank_step_is_tracked():
     """30 deg from tick 20 for 10 s: 90 % within 2.5 s, overshoot under 2 deg, within 1.5 deg after 4 s, the
     turn coordinated (sideslip under 6 deg on the step) and the altitude held within 5 m."""

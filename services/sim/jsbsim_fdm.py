@@ -93,7 +93,12 @@ class JsbsimVehicle:
         fdm.run_ic()
         fdm["propulsion/set-running"] = -1
         fdm["fcs/mixture-cmd-norm"] = 1.0
-        fdm["simulation/do_simple_trim"] = 1  # steady flight at the initial speed and flight path
+        try:
+            fdm["simulation/do_simple_trim"] = 1  # steady flight at the initial speed and flight path
+        except jsbsim.TrimFailureError as e:
+            raise RuntimeError(f"JSBSim cannot trim its {AIRCRAFT} at the vehicle's initial "
+                               f"{math.sqrt(ve * ve + vn * vn + vu * vu):.1f} m/s, flight path "
+                               f"{math.degrees(gamma):.1f} deg, {alt:.0f} m ({e})") from None
         self.fdm = fdm
         self.trim = Surfaces(*(fdm[name] for name in _CONTROLS))
         self.integrators = Integrators(gamma_ref=self.measured().gamma)

@@ -36,6 +36,7 @@ __all__ = [
     "MAX_DETECTIONS",
     "MAX_TRACKS",
     "COMMAND_MODES",
+    "COORDINATION_BASES",
     "MESSAGE_TYPES",
     "SENSORS",
     "THREAT_CLEAR",
@@ -46,6 +47,7 @@ __all__ = [
     "Assessment",
     "AvoidanceCommand",
     "ConflictAssessment",
+    "Coordination",
     "Detection",
     "Detections",
     "Header",
@@ -67,6 +69,10 @@ TRACK_STATUSES = ("tentative", "confirmed", "coasting")
 
 COMMAND_MODES = ("nominal", "avoid", "emergency", "return", "contingency")
 """Values of :attr:`AvoidanceCommand.mode`."""
+
+COORDINATION_BASES = ("lead", "announced", "no announcement", "stale", "ahead", "another pair", "inconsistent")
+"""Values of :attr:`Coordination.basis`: the leader's own (implicit) rule, the leader's fresh announcement
+followed, or why the follower fell back on the implicit rule."""
 
 THREAT_CLEAR = 0
 """No predicted loss of separation within the look-ahead."""
@@ -335,6 +341,27 @@ class AvoidanceCommand(Struct, frozen=True, kw_only=True):
     ))] = -1
 
 
+class Coordination(Struct, frozen=True, kw_only=True):
+    """The side of passage a cooperative UAV takes against another cooperative UAV (Definition 7, explicit).
+
+    Published by ``vehicle``'s avoidance on the ticks it avoids ``with_vehicle``
+    (``services.avoidance.coordination``): of the pair, the lower id leads and
+    announces its side; the other flies the complement of a fresh, consistent
+    announcement, else the implicit rule. ``side`` is the unit normal part, to
+    ``vehicle``'s line of sight to ``with_vehicle``, of the relative velocity
+    it flies against it: which of the mutually exclusive senses it takes.
+    """
+
+    header: Header
+    vehicle: str
+    with_vehicle: Annotated[str, Meta(description="The other cooperative UAV of the pair (its track id).")]
+    side: Annotated[list[float], Meta(min_length=3, max_length=3, description=(
+        "Unit vector [east, north, up], dimensionless: the side of passage, normal to the line of sight."))]
+    basis: Annotated[str, Meta(description=(
+        '"lead" | "announced" (the leader\'s side, complemented) | the follower\'s fallback to the implicit rule: '
+        '"no announcement" | "stale" | "ahead" (of its own state) | "another pair" | "inconsistent".'))]
+
+
 _ENCODER = Encoder()
 
 
@@ -350,5 +377,6 @@ MESSAGE_TYPES: tuple[type[Struct], ...] = (
     Tracks,
     ConflictAssessment,
     AvoidanceCommand,
+    Coordination,
 )
 """Every message type that flows between services (one topic each)."""

@@ -255,6 +255,9 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     ADS-B id): two cooperative vehicles that track each other by id pass on
     opposite sides by the implicit rule (``kernels.cooperative``); anonymous
     (radar) tracks and every other vehicle get the non-cooperative law.
+    A cooperative vehicle that ``coordinates`` also announces its side of
+    passage over Zenoh and heeds the announcement of the lower id of a pair
+    (``services.avoidance.coordination``), else falls back on the implicit rule.
     """
 
     id: Annotated[str, Meta(pattern=VEHICLE_ID_PATTERN, description=(
@@ -274,6 +277,7 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     route_geodetic: Annotated[list[Geodetic], Meta(
         max_length=MAX_ROUTE_POINTS, description="Waypoints on the Earth, flown in order (needs `origin`).")
     ] | UnsetType = UNSET
+    coordinates: bool = False
 
     def __post_init__(self) -> None:
         if (self.position is UNSET) == (self.position_geodetic is UNSET):
@@ -284,6 +288,8 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
             raise ValueError("`manoeuvres` are for non-cooperative vehicles (equipped = false)")
         if self.cooperative and not self.equipped:
             raise ValueError("`cooperative` vehicles are equipped (equipped = true)")
+        if self.coordinates and not self.cooperative:
+            raise ValueError("vehicles that `coordinates` are cooperative (cooperative = true)")
         # The ground speed is piecewise linear in time: its minimum is at a start or an end.
         speed = math.hypot(self.velocity[0], self.velocity[1])
         for t in sorted({m.start_s for m in self.manoeuvres} | {m.start_s + m.duration_s for m in self.manoeuvres}):

@@ -24,6 +24,7 @@ from uav_aca.schemas.health import Health, SupervisorEvent
 from uav_aca.schemas.messages import (
     AvoidanceCommand,
     ConflictAssessment,
+    Coordination,
     Detections,
     Tracks,
     VehicleState,
@@ -143,6 +144,7 @@ TOPICS: Mapping[str, Topic] = MappingProxyType(
             Topic("tracks", "estimation/tracks", Tracks, producer="estimation"),
             Topic("assessment", "conflict/assessment", ConflictAssessment, producer="conflict"),
             Topic("command", "avoidance/command", AvoidanceCommand, producer="avoidance"),
+            Topic("coordination", "avoidance/coordination", Coordination, producer="avoidance"),
             Topic("health", "health", Health, parts=("service",)),
             Topic("supervisor", "supervisor", SupervisorEvent, parts=("service",)),
             Topic("viz_scene", "viz/scene", SceneUpdate),

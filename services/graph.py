@@ -10,7 +10,7 @@ Per equipped vehicle V (``own`` = V, ``all`` = every vehicle)::
     truth[all]                   -> perception[V] -> detections[V]
     detections[V]                -> estimation[V] -> tracks[V]
     truth[V], tracks[V]          -> conflict[V]   -> assessment[V]
-    truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V]
+    truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V] (+ coordination[V])
     command[every equipped]      -> sim           -> truth[all] (next tick)
     truth[all], tracks[V], assessment[V], command[V] -> viz[V] -> viz_scene[V], viz_log[V], viz_tf[V]
 
@@ -25,6 +25,10 @@ of its vehicle (:func:`mavlink_instances`, :mod:`services.mavlink.edge`).
 
 Each stage keeps the stamp of its inputs, so a node fires when it holds one
 message of every slot for the same stamp (see :mod:`services.runtime.node`).
+A vehicle that ``coordinates`` (cooperative) publishes ``coordination[V]`` on
+the ticks it avoids another cooperative UAV, and its avoidance hears that of
+every other such vehicle as a side input: never waited for, the latest one
+stamped before the tick (one tick of latency: :mod:`services.avoidance.coordination`).
 """
 
 from __future__ import annotations
@@ -99,6 +103,8 @@ class Core:
     lead_ticks: int = 1
     live_lead_ticks: int = 1
     admits: Callable[[Any, Slot, Any], str | None] | None = None
+    side_inputs: tuple[Slot, ...] = ()
+    """Slots not joined on: the step gets the latest message of each stamped before the group's, if any."""
 
 
 def equipped(scenario: Scenario) -> list[str]:
@@ -187,13 +193,22 @@ def _conflict(scenario: Scenario, vehicle: str) -> Core:
 def _avoidance(scenario: Scenario, vehicle: str) -> Core:
     cfg = avoidance.AvoidanceConfig.from_scenario(scenario, vehicle)
     slots = (Slot("truth", vehicle), Slot("tracks", vehicle), Slot("assessment", vehicle))
+    heard = tuple(Slot("coordination", v) for v in cfg.cooperative_ids) if cfg.coordinates else ()
 
     def step(state, inputs, now_ns=None):
-        state, out = avoidance.step(state, *(inputs[s] for s in slots), cfg, now_ns=now_ns)
-        return state, [] if out is None else [(Slot("command", vehicle), out)]
+        announcements = {s.vehicle: inputs[s] for s in heard if s in inputs}
+        state, out = avoidance.step(state, *(inputs[s] for s in slots), cfg, now_ns=now_ns,
+                                    announcements=announcements)
+        if out is None:
+            return state, []
+        told = avoidance.announce(state, out, inputs[slots[0]], inputs[slots[1]], cfg)
+        # The announcement first: the other UAV has it before the sim's next truth, which its tick waits for.
+        return state, ([] if told is None else [(Slot("coordination", vehicle), told)]) + [(Slot("command", vehicle), out)]
 
-    return Core("avoidance", vehicle, slots, ("command",), avoidance.AvoidanceState(), step, clock=slots[0],
-                timer=step, alerts=lambda state: state.alerts)
+    outputs = ("command", "coordination") if cfg.coordinates else ("command",)
+    return Core("avoidance", vehicle, slots, outputs, avoidance.AvoidanceState(), step, clock=slots[0],
+                timer=step, alerts=lambda state: state.alerts, optional_outputs=("coordination",),
+                side_inputs=heard)
 
 
 def _viz(scenario: Scenario, vehicle: str, **overrides) -> Core:

@@ -196,11 +196,16 @@ class Collector:
         return sum(self.flight.outside.values())
 
 
-def fly(scenario: Scenario) -> Flight:
-    """Fly ``scenario`` to its end; the same scenario always gives the same messages."""
+def fly(scenario: Scenario, on_coordination=None) -> Flight:
+    """Fly ``scenario`` to its end; the same scenario always gives the same messages.
+
+    ``on_coordination`` gets every coordination message decoded (the two-equipped campaign counts them)."""
     bus = MemoryBus()
     flight = Flight(scenario)
     Collector(flight, bus, NAMESPACE)
+    if on_coordination is not None:
+        decoder = msgspec.json.Decoder(TOPICS["coordination"].type)
+        bus.subscribe(wildcard("coordination", NAMESPACE), lambda k, payload: on_coordination(decoder.decode(payload)))
     nodes = [Node(make_core(service, scenario, vehicle), bus, NAMESPACE) for service, vehicle in instances(scenario)]
     nodes[0].start()  # the sim: the whole lockstep run unrolls from its first tick
     if not flight.complete():

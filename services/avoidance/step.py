@@ -67,12 +67,14 @@ from __future__ import annotations
 
 import math
 from functools import cached_property
+from typing import Mapping
 
 import msgspec
 import numpy as np
 
-from uav_aca.schemas import (AVOIDANCE_TRIGGERS, AvoidanceCommand, ConflictAssessment, Header, Scenario, Track,
-                             Tracks, VehicleState, crc32_of)
+from uav_aca.schemas import (AVOIDANCE_TRIGGERS, AvoidanceCommand, ConflictAssessment, Coordination, Header,
+                             Scenario, Track, Tracks, VehicleState, crc32_of)
+from uav_aca.services.avoidance import coordination
 from uav_aca.services.kernels.decision import (
     AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_MODE, I_SINCE,
     I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT, avoid_params, avoid_tick,
@@ -125,6 +127,11 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     cooperative_ids: list[str] = []
     """Track ids of the cooperative UAVs (empty unless this one is cooperative too)."""
     cooperative_lean: float = DEFAULT_LEAN
+    coordinates: bool = False
+    """Announce the side taken against a cooperative UAV, and heed the announcements of lower ids
+    (:mod:`services.avoidance.coordination`)."""
+    coordination_max_age_s: float = 1.0
+    """Oldest announcement heeded, before the own state's stamp."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -159,6 +166,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             trigger=gd.trigger,
             cooperative_ids=[v.id for v in scenario.vehicles if v.cooperative and v.id != vehicle]
             if spec.cooperative else [],
+            coordinates=spec.coordinates,
         )
 
     def __post_init__(self) -> None:
@@ -170,6 +178,8 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ValueError("stale_after_s must be > 0 and contingency_hold_s >= 0")
         if not self.cooperative_lean > 1.0:
             raise ValueError(f"cooperative_lean must be > 1 (a margin against noise), got {self.cooperative_lean!r}")
+        if not self.coordination_max_age_s > 0.0:
+            raise ValueError(f"coordination_max_age_s must be > 0, got {self.coordination_max_age_s!r}")
         zero = np.zeros((1, 3))
         route_desired_velocity(zero, zero, self.waypoints, len(self.route), 0, zero, self.cruise_speed_mps,
                                self.route_lookahead_m, self.waypoint_acceptance_m, min_leg_m=MIN_LEG_M)
@@ -211,7 +221,8 @@ class AvoidanceState(msgspec.Struct, frozen=True, kw_only=True):
     state stepped on, ``timer_ns`` the last timer tick (-1: none);
     ``safe_velocity`` the command of the last tick with fresh data,
     ``contingency_since_ns`` the start of the current contingency (-1: none)
-    and ``alerts`` why it is on.
+    and ``alerts`` why it is on. ``basis``: the coordination basis of the
+    last tick against a cooperative threat (``Coordination.basis``; empty: none).
     """
 
     mode: str = COMMAND_MODES[NOMINAL]
@@ -227,6 +238,7 @@ class AvoidanceState(msgspec.Struct, frozen=True, kw_only=True):
     safe_velocity: list[float] = []
     contingency_since_ns: int = -1
     alerts: list[str] = []
+    basis: str = ""
 
 
 def _assessed_tracks(tracks: Tracks, assessment: ConflictAssessment, floor: int) -> list[tuple[Track, float]]:
@@ -247,8 +259,11 @@ def _alerts(stamp: int, own_stamp: int, data_stamp: int, config: AvoidanceConfig
 
 
 def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: ConflictAssessment,
-         config: AvoidanceConfig, now_ns: int | None = None):
+         config: AvoidanceConfig, now_ns: int | None = None, announcements: Mapping[str, Coordination] = {}):
     """One tick: the command for ``own`` given the latest tracks and their assessment.
+
+    ``announcements``: the latest coordination message of each other
+    cooperative UAV (heeded only with ``config.coordinates``).
 
     ``now_ns`` is a live shell's timer tick while the own state is silent: the
     contingency command at that stamp once ``own`` is older than
@@ -281,12 +296,17 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
                         state.contingency_since_ns], dtype=np.int64)
     data_stamp = min(tracks.header.stamp_ns, assessment.header.stamp_ns)
     out = np.empty(OUT)
-    lean = None  # (a non-cooperative vehicle calls the kernel as the Monte Carlo engine does)
+    lean = sense = None  # (a non-cooperative vehicle calls the kernel as the Monte Carlo engine does)
+    basis = [""] * k
     if config.cooperative_ids:
         lean = np.array([config.cooperative_lean if t.track_id in config.cooperative_ids else 0.0
                          for t, _ in threats], dtype=np.float64)
+        if config.coordinates:
+            sense, basis = coordination.heed(own, [t for t, _ in threats], announcements,
+                                             config.coordination_max_age_s, config.cooperative_ids)
     avoid_tick(stamp, own_stamp, data_stamp, tracks.header.stamp_ns, pv[0], pv[1], p_tr, v_tr, reserves, k,
-               hint_row, config.waypoints, len(config.route), config.kernel_params, state_f, state_i, out, lean)
+               hint_row, config.waypoints, len(config.route), config.kernel_params, state_f, state_i, out, lean,
+               sense)
 
     o, f, i = out.tolist(), state_f.tolist(), state_i.tolist()
     mode = int(o[O_MODE])
@@ -308,5 +328,17 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
         safe_velocity=state.safe_velocity if math.isnan(f[F_SAFE]) else f[F_SAFE:F_SAFE + 3],
         contingency_since_ns=i[I_SINCE],
         alerts=_alerts(stamp, own_stamp, data_stamp, config) if mode == CONTINGENCY else [],
+        basis=basis[chosen] if chosen >= 0 else "",
     )
     return new_state, command
+
+
+def announce(state: AvoidanceState, command: AvoidanceCommand, own: VehicleState, tracks: Tracks,
+             config: AvoidanceConfig) -> Coordination | None:
+    """The coordination message of the tick that gave ``state`` and ``command``: while ``avoid`` steers against a
+    cooperative UAV (a vehicle that ``coordinates`` only), the side it takes; else None. Its ``seq`` is the
+    command's (rising, with gaps)."""
+    if not (config.coordinates and command.mode == COMMAND_MODES[AVOID] and state.basis):
+        return None
+    threat = next(t for t in tracks.tracks if t.track_id == command.threat_track_id)
+    return coordination.announcement(own, threat, command.velocity, state.basis, command.header.seq)

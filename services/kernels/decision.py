@@ -33,7 +33,7 @@ Assessment — ``assess_tracks(p_own (3,), v_own (3,), p_tr, v_tr, sigma (K,), n
 
 Avoidance — ``avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own (3,), v_own (3,),
 p_tr, v_tr, reserve (K,), n, hint_row, waypoints (W, 3), n_wp, prm (AVOID_PARAMS,), state_f (STATE_F,),
-state_i (STATE_I,), out (OUT,), lean (K,) = None)``
+state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None)``
     One tick of the avoidance service: the command at ``stamp_ns``.
     ``own_stamp_ns`` is the own state's stamp (``stamp_ns`` on an ordinary
     tick, older on a shell's timer tick), ``data_stamp_ns`` the older of the
@@ -74,7 +74,8 @@ The avoidance tick (the service's method, :mod:`services.avoidance.step`):
 2. fresh data (both ages at most ``stale_after_s``): the tracks flown on
    their velocities to the own state's stamp when theirs is older, then
    every track resolved on ``v_d`` with the single-cone law (``resolve_row``, side hint on
-   ``hint_row``; a row of ``lean`` above 0 on the cooperative rule's side),
+   ``hint_row``; a row of ``lean`` above 0 on the cooperative rule's side, or on its row of ``sense``
+   when that is not zero: the side a coordination message settled),
    reserves inflated by ``exit_margin`` (never beyond the current distance)
    while avoiding; the most urgent track flown (an emergency, nearest
    first, else the earliest reserve entry, ties to the lowest row); if its velocity would enter another track's reserve within
@@ -229,12 +230,13 @@ def _conflict_free(px, py, pz, cx, cy, cz, p_tr, v_tr, reserve, n, horizon):
 
 
 @njit(cache=True)
-def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used, lean):
+def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used, lean,
+             sense):
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
     ``used`` (n,) gets the reserves used (hysteresis included). A row of
     ``lean`` above 0 is a cooperative UAV: its side of passage is the
-    implicit rule's (:mod:`.cooperative`), not the remembered side. Selections
+    implicit rule's (:mod:`.cooperative`) or its non-zero row of ``sense``, not the remembered side. Selections
     follow Python's ``min`` (the first of equals wins), so the service's
     earlier per-row loop is reproduced bit for bit.
     """
@@ -261,6 +263,8 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
         tol = side_tol
         if lean[k] > 0.0:
             hx, hy, hz = cooperative_side(rx, ry, rz, vdx - vix, vdy - viy, vdz - viz, res, lean[k])
+            if sense[k, 0] != 0.0 or sense[k, 1] != 0.0 or sense[k, 2] != 0.0:
+                hx, hy, hz = sense[k, 0], sense[k, 1], sense[k, 2]
             tol = ALWAYS_SPECIAL_RAD
         elif k == hint_row:
             hx, hy, hz = state_f[F_SIDE], state_f[F_SIDE + 1], state_f[F_SIDE + 2]
@@ -298,10 +302,12 @@ def _at(p_tr, v_tr, n, lag_s):
 
 @njit(cache=True)
 def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_own, p_tr, v_tr, reserve, n,
-               hint_row, waypoints, n_wp, prm, state_f, state_i, out, lean=None):
+               hint_row, waypoints, n_wp, prm, state_f, state_i, out, lean=None, sense=None):
     """One avoidance tick; arguments, state and outputs as in the module docstring."""
     if lean is None:
         lean = np.zeros(n)
+    if sense is None:
+        sense = np.zeros((n, 3))
     px, py, pz = p_own[0], p_own[1], p_own[2]
     vx, vy, vz = v_own[0], v_own[1], v_own[2]
     mode = state_i[I_MODE]
@@ -338,7 +344,8 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
         since = -1
         res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz,
                                                 _at(p_tr, v_tr, n, (own_stamp_ns - tracks_stamp_ns) * 1e-9), v_tr,
-                                                reserve, n, hint_row, mode, prm, state_f, np.empty(n), lean)
+                                                reserve, n, hint_row, mode, prm, state_f, np.empty(n), lean,
+                                                sense)
         new_mode = mode
         if chosen >= 0:
             new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID

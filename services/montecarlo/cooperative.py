@@ -1,11 +1,15 @@
-"""`aca two-equipped`: the campaign class "two equipped", with and without the implicit cooperative rule.
+"""`aca two-equipped`: the campaign class "two equipped", without coordination, with the implicit rule, and explicit.
 
 Each encounter is two equipped UAVs with ADS-B In (each tracks the other by
 its id, with the sensor's noise: its defaults, or the accuracy given), flown twice by the in-process services
 (:func:`services.simulate.fly`; the compiled engine flies one equipped
 vehicle): ``noncoop``, each treating the other as a non-cooperative
-intruder (the paper's law), and ``coop``, both ``cooperative`` (the
-implicit rule of :mod:`services.kernels.cooperative`). The unequipped pair
+intruder (the paper's law), ``coop``, both ``cooperative`` (the
+implicit rule of :mod:`services.kernels.cooperative`), and ``explicit``,
+both cooperative and ``coordinates`` (:mod:`services.avoidance.coordination`:
+``b`` flies the complement of ``a``'s announced side, heard one tick
+late over the in-process bus, else the implicit rule; ``announced`` counts
+``b``'s ticks that heeded it). The unequipped pair
 (both straight) is the closed-form reference of induced losses.
 
 The geometry of encounter ``i`` is a function of ``(seed, i)`` only:
@@ -34,6 +38,7 @@ equipped where the unequipped pair had none. Deviation: each UAV's
 from __future__ import annotations
 
 import math
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -43,7 +48,7 @@ from uav_aca.schemas.scenario import Adsb, Separation, VehicleSpec
 from uav_aca.services.montecarlo.stats import wilson
 
 CLASSES = ("head-on", "crossing", "overtaking")
-MODES = ("noncoop", "coop")
+MODES = ("noncoop", "coop", "explicit")
 T_CPA_S = 70.0
 AFTER_CPA_S = 30.0
 DT_S = 0.1
@@ -61,8 +66,10 @@ def _velocity(speed: float, course_rad: float) -> np.ndarray:
     return np.array([speed * math.sin(course_rad), speed * math.cos(course_rad), 0.0])
 
 
-def encounter(seed: int, i: int, cooperative: bool, sensors: Adsb = Adsb()) -> tuple[str, Scenario]:
-    """Encounter ``i`` of the campaign ``seed``: its class and scenario (both UAVs cooperative or not)."""
+def encounter(seed: int, i: int, mode: str, sensors: Adsb = Adsb()) -> tuple[str, Scenario]:
+    """Encounter ``i`` of the campaign ``seed``: its class and scenario, both UAVs flown as ``mode`` says."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     rng = np.random.default_rng((seed, i))
     kind = CLASSES[int(rng.integers(len(CLASSES)))]
     speed_a = rng.uniform(30.0, 50.0)
@@ -78,7 +85,8 @@ def encounter(seed: int, i: int, cooperative: bool, sensors: Adsb = Adsb()) -> t
     miss = rng.choice((-1.0, 1.0)) * rng.uniform(0.0, MISS_H_M) * across + [0.0, 0.0, rng.uniform(-MISS_V_M, MISS_V_M)]
     p_a = np.array([0.0, 0.0, ALTITUDE_M])
     p_b = p_a + T_CPA_S * v_a + miss - T_CPA_S * v_b
-    vehicles = [VehicleSpec(id=name, equipped=True, cooperative=cooperative, position=p.tolist(), velocity=v.tolist())
+    vehicles = [VehicleSpec(id=name, equipped=True, cooperative=mode != "noncoop", coordinates=mode == "explicit",
+                            position=p.tolist(), velocity=v.tolist())
                 for name, p, v in (("a", p_a, v_a), ("b", p_b, v_b))]
     return kind, Scenario(name=f"two-equipped-{seed}-{i}", duration_s=T_CPA_S + AFTER_CPA_S, dt_s=DT_S,
                           seed=(seed * 1_000_003 + i) % 2**63, separation=Separation(minimum_m=SEPARATION_M,
@@ -117,23 +125,25 @@ def fly_one(scenario: Scenario) -> dict:
     """
     from uav_aca.services.simulate import fly
 
-    flight = fly(scenario)
+    told = []
+    flight = fly(scenario, on_coordination=told.append)
     ids = [v.id for v in scenario.vehicles]
     truths = [{t.header.stamp_ns: t for t in flight.truths if t.vehicle == v} for v in ids]
     commands = [[c for c in flight.commands if c.vehicle == v] for v in ids]
     rel = np.array([t.position for t in truths[1].values()]) - np.array([t.position for t in truths[0].values()])
     return {"min_m": float(np.linalg.norm(rel, axis=1).min()), "nmac": _nmac(rel),
             "deviation_m": [sum(c.deviation_mps for c in mine) * scenario.dt_s for mine in commands],
-            "first_side": [_first_side(truths, commands[k], k) for k in range(len(ids))]}
+            "first_side": [_first_side(truths, commands[k], k) for k in range(len(ids))],
+            "bases": dict(Counter(c.basis for c in told if c.vehicle == ids[1]))}
 
 
 def fly_encounter(seed: int, i: int, sensors: Adsb = Adsb()) -> dict:
     """Encounter ``i`` flown unequipped (closed form), non-cooperative and cooperative."""
-    kind, scenario = encounter(seed, i, False, sensors)
+    kind, scenario = encounter(seed, i, "noncoop", sensors)
     min_m, nmac = _unequipped_min_m(scenario)
     row = {"id": i, "class": kind, "unequipped": {"min_m": min_m, "nmac": nmac}}
     for mode in MODES:
-        row[mode] = fly_one(encounter(seed, i, mode == "coop", sensors)[1])
+        row[mode] = fly_one(encounter(seed, i, mode, sensors)[1])
     return row
 
 
@@ -157,7 +167,7 @@ def summary(rows: list[dict]) -> dict:
     out = {"n": n, "classes": {k: sum(r["class"] == k for r in rows) for k in CLASSES},
            "unequipped": {"nmac": _rate(sum(r["unequipped"]["nmac"] for r in rows), n),
                           "los": _rate(sum(r["unequipped"]["min_m"] < SEPARATION_M for r in rows), n)}}
-    for mode in MODES:
+    for mode in _modes(rows):
         los = [r[mode]["min_m"] < SEPARATION_M for r in rows]
         out[mode] = {
             "nmac": _rate(sum(r[mode]["nmac"] for r in rows), n),
@@ -171,7 +181,17 @@ def summary(rows: list[dict]) -> dict:
         if both:  # rows of campaigns run before the side was kept have none
             out[mode]["both_turned"] = len(both)
             out[mode]["mutually_exclusive"] = _rate(sum(sd[0] == sd[1] for sd in both), len(both))
+        bases = Counter()
+        for r in rows:
+            bases.update(r[mode].get("bases", {}))
+        if mode == "explicit" and bases:
+            out[mode]["follower_ticks"] = dict(sorted(bases.items()))
     return out
+
+
+def _modes(rows: list[dict]) -> list[str]:
+    """The modes every row has (rows of campaigns run before ``explicit`` have two)."""
+    return [m for m in MODES if all(m in r for r in rows)]
 
 
 def format_report(s: dict) -> str:
@@ -181,7 +201,7 @@ def format_report(s: dict) -> str:
 
     lines = [f"two equipped: {s['n']} encounters ({', '.join(f'{k} {v}' for k, v in s['classes'].items())}), "
              f"unequipped: NMAC {rate(s['unequipped']['nmac'])}, LoS {rate(s['unequipped']['los'])}"]
-    for mode in MODES:
+    for mode in (m for m in MODES if m in s):
         m = s[mode]
         lines.append(f"  {mode:>7}: NMAC {rate(m['nmac'])}, LoS {rate(m['los'])}, "
                      f"induced LoS {rate(m['induced_los'])}, min separation {m['min_separation_m']:.1f} m, "
@@ -189,5 +209,7 @@ def format_report(s: dict) -> str:
         if "both_turned" in m:
             lines.append(f"           both turned in {m['both_turned']}: opposite sides (mutually exclusive) "
                          f"{rate(m['mutually_exclusive'])}")
+        if "follower_ticks" in m:
+            lines.append("           b's ticks against a: " + ", ".join(f"{k} {v}" for k, v in m["follower_ticks"].items()))
     return "\n".join(lines)
 

@@ -11,6 +11,12 @@ producer, an implausible stamp, or a step that raises is rejected
 reason, and the node goes on. Reasons carry no values (those go to the
 log), so a flood of bad input cannot grow the health message.
 
+A core's side inputs (``Core.side_inputs``) pass the same checks but are
+never joined on: the node holds the last :data:`SIDE_KEPT` stamps of each,
+and a step gets the newest stamped before its group's (never one it gave a
+step before, never a stamp twice): what a lockstep run gives is then
+decided by the run, not by which message came first.
+
 What a plausible stamp is, is decided where it is received (:meth:`Node.admit`):
 
 * lockstep: the next stamp is known. The sim waits on its tick k
@@ -52,6 +58,8 @@ MAX_PENDING = 128
 """Stamps whose inputs a node gathers at once: the oldest incomplete one is dropped beyond."""
 INCOMPLETE = "incomplete inputs for a `header.stamp_ns`"
 """The reason a group dropped before all its inputs came is counted under."""
+SIDE_KEPT = 4
+"""Stamps of each side input a node holds for the steps to come."""
 RESYNC_AFTER = 3
 """Stamps in a row on one slot, each at most the lead after the one before (a stream), that re-synchronise a
 live node they are all far behind, or make a lockstep viz they are all far ahead of catch up."""
@@ -160,10 +168,15 @@ class Node:
         self.clock_seen: tuple[int, int] | None = None
         """Live: (stamp, monotonic wall ns) of the latest accepted clock input."""
         self._encoder = msgspec.json.Encoder()
-        self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in {s.topic for s in core.inputs}}
+        self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type)
+                          for t in {s.topic for s in (*core.inputs, *core.side_inputs)}}
         self._slot_of: dict[str, Slot] = {}
         self._keys: dict[Slot, str] = {}
         self._pending: dict[int, dict[Slot, object]] = {}
+        self._side: dict[Slot, dict[int, object]] = {slot: {} for slot in core.side_inputs}
+        """Per side input, the messages held by stamp."""
+        self._side_given: dict[Slot, int] = {}
+        """Per side input, the stamp of the message last given to a step."""
         self.latest: dict[Slot, object] = {}
         self.last_stamp = -1
         self._newest: tuple[int, int] | None = None
@@ -181,7 +194,7 @@ class Node:
         self.step_us: deque[float] = deque(maxlen=2000)
         self.health_seq = 0
         self._last_log = -REJECT_LOG_EVERY_S
-        for slot in core.inputs:
+        for slot in (*core.inputs, *core.side_inputs):
             k = key(slot.topic, slot.vehicle, namespace)
             self._slot_of[k] = slot
             bus.subscribe(k, self.handle)
@@ -258,6 +271,9 @@ class Node:
         if why is not None and not (why == unawaited_reason(slot.topic) and self._catch_up(slot, stamp)):
             self.reject(why, f"{stamp}, the last {self.last_stamp}")
             return
+        if slot in self._side:
+            self._hold(slot, msg, stamp)
+            return
         if not self.join:
             self._take_latest(slot, msg, stamp)
             return
@@ -311,6 +327,33 @@ class Node:
         self.latest[slot] = msg
         self._accepted(key(slot.topic, slot.vehicle, self.namespace), slot, msg)
 
+    def _hold(self, slot: Slot, msg, stamp: int) -> None:
+        """A side input: held for the steps to come, unless its stamp was held or one as new given already."""
+        held = self._side[slot]
+        if stamp in held:
+            self.reject(f"{slot.topic}: `header.stamp_ns` duplicate", str(stamp))
+            return
+        if stamp <= self._side_given.get(slot, -1):
+            self.reject(stale_reason(slot.topic), f"{stamp}, the last given {self._side_given[slot]}")
+            return
+        held[stamp] = msg
+        if len(held) > SIDE_KEPT:
+            del held[min(held)]
+        self._accepted(key(slot.topic, slot.vehicle, self.namespace), slot, msg)
+
+    def _side_before(self, stamp: int) -> dict:
+        """Each side input's newest message stamped before ``stamp`` (the older ones dropped)."""
+        given = {}
+        for slot, held in self._side.items():
+            before = [s for s in held if s < stamp]
+            if before:
+                newest = max(before)
+                given[slot] = held[newest]
+                self._side_given[slot] = newest
+                for s in before:
+                    del held[s]
+        return given
+
     def _catch_up(self, slot: Slot, stamp: int) -> bool:
         """Lockstep, a core nothing waits for (``lead_ticks`` > 1: viz): whether ``stamp``, past its window,
         completes :data:`RESYNC_AFTER` in a row on ``slot``, each after the one before by at most the window
@@ -355,7 +398,7 @@ class Node:
             del self._pending[old]
             self.reject(INCOMPLETE, str(old))
         self.last_stamp = stamp
-        self.run_step(inputs)
+        self.run_step({**inputs, **self._side_before(stamp)} if self._side else inputs)
 
     def fire_stale(self, stamp: int) -> None:
         """Live: the clock input moved on to ``stamp``; the older groups it opened fire, missing inputs the latest."""

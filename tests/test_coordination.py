@@ -1,0 +1,202 @@
+"""The explicit coordination (services/avoidance/coordination.py): agreement where the implicit rule's planes
+differ, fallback to the implicit rule, forged and stale announcements rejected, and a forged side never flies
+into a conflict."""
+
+import math
+
+import msgspec
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uav_aca.schemas import Coordination, Header, Track, Tracks, VehicleState, key, load_scenario
+from uav_aca.services.avoidance import coordination, step as avoidance
+from uav_aca.services.conflict import step as conflict
+from uav_aca.services.graph import Slot, make_core
+from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
+from uav_aca.services.kernels.decision import AVOID, O_MODE, O_V, OUT, avoid_tick, initial_state
+from uav_aca.services.kernels.geometry import INF, detect_row
+from uav_aca.services.runtime.bus import MemoryBus
+from uav_aca.services.runtime.node import Node, future_reason, stale_reason, unawaited_reason, wrong_source_reason
+
+DT_NS = 100_000_000
+PAIR = load_scenario("""
+name = "pair"
+duration_s = 100.0
+dt_s = 0.1
+[separation]
+minimum_m = 150.0
+lookahead_s = 60.0
+[[vehicles]]
+id = "a"
+equipped = true
+cooperative = true
+coordinates = true
+position = [0.0, 0.0, 1000.0]
+velocity = [40.0, 0.0, 0.0]
+[[vehicles]]
+id = "b"
+equipped = true
+cooperative = true
+coordinates = true
+position = [1500.0, -50.0, 1000.0]
+velocity = [-40.0, 0.0, 0.0]
+""")
+SPEC = {v.id: v for v in PAIR.vehicles}
+CONFLICT = conflict.ConflictConfig.from_scenario(PAIR)
+CONFIG = {v: avoidance.AvoidanceConfig.from_scenario(PAIR, v) for v in "ab"}
+IMPLICIT_B = msgspec.structs.replace(CONFIG["b"], coordinates=False)
+# a sees b climbing at 5 m/s: its plane tilts ~13 degrees out of the horizontal, b's (exact view) does not.
+SEEN = {"a": [-40.0, 0.0, 5.0], "b": [40.0, 0.0, 0.0]}
+
+
+def own(vehicle, stamp_ns):
+    s = SPEC[vehicle]
+    return VehicleState(header=Header(stamp_ns=stamp_ns, seq=0, source="sim"), vehicle=vehicle,
+                        position=list(s.position), velocity=list(s.velocity), speed_mps=40.0, heading_rad=0.0,
+                        flight_path_rad=0.0, roll_rad=0.0)
+
+
+def tracks_of(vehicle, stamp_ns):
+    other = "b" if vehicle == "a" else "a"
+    return Tracks(header=Header(stamp_ns=stamp_ns, seq=0, source="estimation"), vehicle=vehicle,
+                  tracks=[Track(track_id=other, status="confirmed", position=list(SPEC[other].position),
+                                velocity=SEEN[vehicle], covariance=[0.0] * 36)])
+
+
+def tick(vehicle, stamp_ns, config=None, announcements={}):
+    """``vehicle``'s first tick at ``stamp_ns``: its state, command and announcement."""
+    config = config or CONFIG[vehicle]
+    me, trk = own(vehicle, stamp_ns), tracks_of(vehicle, stamp_ns)
+    assessment = conflict.step(conflict.ConflictState(), me, trk, CONFLICT)[1]
+    state, command = avoidance.step(avoidance.AvoidanceState(), me, trk, assessment, config,
+                                    announcements=announcements)
+    assert command.mode == "avoid"
+    return state, command, avoidance.announce(state, command, me, trk, config)
+
+
+def side(vehicle, command):
+    """The side ``vehicle`` flies against the other (what it would announce): the unit normal part, to its line of
+    sight, of the relative velocity it commands."""
+    return np.array(coordination.announcement(own(vehicle, 0), tracks_of(vehicle, 0).tracks[0], command.velocity,
+                                              "lead", 0).side)
+
+
+def angle_deg(u, v):
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(u @ v)))))
+
+
+def test_the_follower_flies_the_leaders_plane_where_the_implicit_planes_differ():
+    _, lead, told = tick("a", 0)
+    assert told.vehicle == "a" and told.with_vehicle == "b" and told.basis == "lead"
+    _, implicit, _ = tick("b", DT_NS, IMPLICIT_B)
+    assert np.allclose(side("a", lead), told.side)
+    assert angle_deg(side("a", lead), -side("b", implicit)) > 5.0  # both right, planes apart
+    state, explicit, mine = tick("b", DT_NS, announcements={"a": told})
+    assert state.basis == mine.basis == "announced" and mine.with_vehicle == "a"
+    assert angle_deg(side("a", lead), -side("b", explicit)) < 0.5  # one plane, opposite sides
+    assert np.allclose(mine.side, side("b", explicit))
+    assert tick("b", DT_NS, IMPLICIT_B)[2] is None  # a vehicle that does not coordinate announces nothing
+
+
+def test_without_a_fresh_consistent_announcement_the_follower_flies_the_implicit_rule_and_says_why():
+    told = tick("a", 0)[2]
+    implicit = tick("b", DT_NS, IMPLICIT_B)[1]
+    e_r = np.subtract(SPEC["a"].position, SPEC["b"].position)
+    cases = {
+        "no announcement": {},
+        "stale": {"a": told},  # heard at 1.2 s, older than coordination_max_age_s (1 s)
+        "ahead": {"a": msgspec.structs.replace(told, header=Header(stamp_ns=DT_NS, seq=0, source="avoidance"))},
+        "another pair": {"a": msgspec.structs.replace(told, with_vehicle="c")},
+        "inconsistent": {"a": msgspec.structs.replace(told, side=(e_r / np.linalg.norm(e_r)).tolist())},
+    }
+    for why, announcements in cases.items():
+        state, command, mine = tick("b", 12 * DT_NS if why == "stale" else DT_NS, announcements=announcements)
+        assert state.basis == mine.basis == why
+        assert msgspec.structs.replace(command, header=implicit.header, answers_crc32=implicit.answers_crc32) \
+            == implicit, why
+    # the leader heeds no one: a's own announcement, even "for" it, changes nothing
+    fake = msgspec.structs.replace(told, vehicle="b", with_vehicle="a")
+    assert tick("a", DT_NS, announcements={"b": fake})[1].velocity == tick("a", DT_NS)[1].velocity
+
+
+def publish(bus, msg, vehicle="a"):
+    bus.publish(key("coordination", vehicle, "aca"), msgspec.json.encode(msg))
+
+
+def test_the_node_refuses_forged_announcements_and_gives_the_newest_one_stamped_before_the_tick():
+    core = make_core("avoidance", PAIR, "b")
+    assert core.side_inputs == (Slot("coordination", "a"),) and "coordination" in core.outputs
+    assert make_core("avoidance", PAIR, "a").side_inputs == (Slot("coordination", "b"),)
+    bus = MemoryBus()
+    node = Node(core, bus, "aca")
+    told = tick("a", 0)[2]
+    given, real = [], core.step
+
+    def step(state, inputs):
+        given.append(inputs.get(Slot("coordination", "a")))
+        return real(state, inputs)
+
+    core.step = step
+    publish(bus, msgspec.structs.replace(told, header=Header(stamp_ns=0, seq=0, source="sim")))
+    publish(bus, msgspec.structs.replace(told, vehicle="c"))
+    publish(bus, told)
+    publish(bus, told)  # the same stamp again
+    assert node.rejects[wrong_source_reason("coordination")] == 1
+    assert node.rejects["coordination: `vehicle` is not 'a', the key's"] == 1
+    assert node.rejects["coordination: `header.stamp_ns` duplicate"] == 1
+    for topic, msg in (("truth", own("b", 0)), ("tracks", tracks_of("b", 0))):
+        bus.publish(key(topic, "b", "aca"), msgspec.json.encode(msg))
+    me, trk = own("b", 0), tracks_of("b", 0)
+    bus.publish(key("assessment", "b", "aca"),
+                msgspec.json.encode(conflict.step(conflict.ConflictState(), me, trk, CONFLICT)[1]))
+    assert given == [None]  # stamped 0, the tick's own stamp: not before it
+    later = msgspec.structs.replace(told, header=Header(stamp_ns=DT_NS * 50, seq=1, source="avoidance"))
+    publish(bus, later)
+    assert node.rejects[unawaited_reason("coordination")] == 1  # ahead of the lockstep window
+    for topic, msg in (("truth", own("b", DT_NS)), ("tracks", tracks_of("b", DT_NS))):
+        bus.publish(key(topic, "b", "aca"), msgspec.json.encode(msg))
+    bus.publish(key("assessment", "b", "aca"), msgspec.json.encode(
+        conflict.step(conflict.ConflictState(), own("b", DT_NS), tracks_of("b", DT_NS), CONFLICT)[1]))
+    assert given[-1] == told and node.state.basis == "announced"
+    publish(bus, told)  # already given to a step: stale
+    assert node.rejects[stale_reason("coordination")] == 1
+    assert future_reason("coordination") not in node.rejects
+
+
+vec = st.tuples(*[st.floats(-1.0, 1.0, allow_nan=False)] * 3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(range_m=st.floats(800.0, 1500.0), bearing=st.floats(-math.pi, math.pi), elevation=st.floats(-0.3, 0.3),
+       miss=st.floats(0.0, 0.9), phase=st.floats(-math.pi, math.pi), closing=st.floats(30.0, 90.0), side=vec)
+def test_any_announced_side_keeps_the_follower_out_of_the_others_reserve(range_m, bearing, elevation, miss, phase,
+                                                                          closing, side):
+    """Whatever side a forger announces (any direction, along the line of sight too), the follower's command,
+    like the implicit rule's, does not enter the other's reserve within the look-ahead: a forged side can only
+    choose another of the conflict-free tangents."""
+    cfg = CONFIG["b"]
+    reserve = 200.0
+    e = np.array([math.cos(elevation) * math.sin(bearing), math.cos(elevation) * math.cos(bearing),
+                  math.sin(elevation)])
+    p_own, v_own = np.array(SPEC["b"].position), np.array(SPEC["b"].velocity)  # on its route: v_d = v_own
+    # the other flies so that the desired relative velocity points within the cone: a conflict
+    normal = np.cross(e, [0.0, 0.0, 1.0])
+    normal /= np.linalg.norm(normal)
+    other = np.cross(e, normal)
+    a = miss * math.asin(reserve / range_m)
+    u = closing * (math.cos(a) * e + math.sin(a) * (math.cos(phase) * normal + math.sin(phase) * other))
+    v_tr = (v_own - u)[None, :]
+    p_tr = (p_own + range_m * e)[None, :]
+    results = []
+    for sense in (None, np.array([side], float)):
+        state_f, state_i = initial_state()
+        out = np.empty(OUT)
+        avoid_tick(0, 0, 0, 0, p_own, v_own, p_tr, v_tr, np.array([reserve]), 1, -1, cfg.waypoints, len(cfg.route),
+                   cfg.kernel_params, state_f, state_i, out, np.array([DEFAULT_LEAN]), sense)
+        c = out[O_V:O_V + 3]
+        r = p_tr[0] - p_own
+        results.append((out[O_MODE], detect_row(*r, *(c - v_tr[0]), reserve * (1.0 - 1e-6), cfg.lookahead_s, INF)[0]))
+    (implicit_mode, implicit_enters), (forged_mode, forged_enters) = results
+    assert implicit_mode == forged_mode == AVOID
+    assert not implicit_enters and not forged_enters

@@ -158,19 +158,27 @@ def test_the_campaign_counts_induced_losses_against_the_unequipped_pair():
     def row(uneq_m, noncoop_m, coop_m, nmac=False, sides=(1, -1)):
         return {"class": "head-on", "unequipped": {"min_m": uneq_m, "nmac": True},
                 "noncoop": {"min_m": noncoop_m, "nmac": nmac, "deviation_m": [10.0, 30.0], "first_side": list(sides)},
-                "coop": {"min_m": coop_m, "nmac": False, "deviation_m": [20.0, 20.0], "first_side": [-1, -1]}}
+                "coop": {"min_m": coop_m, "nmac": False, "deviation_m": [20.0, 20.0], "first_side": [-1, -1]},
+                "explicit": {"min_m": coop_m, "nmac": False, "deviation_m": [20.0, 20.0], "first_side": [-1, -1],
+                             "bases": {"announced": 7, "no announcement": 1}}}
 
     s = campaign.summary([row(100.0, 120.0, 200.0, nmac=True), row(160.0, 140.0, 200.0, sides=(0, 1)),
                           row(50.0, 190.0, 149.0, sides=(1, 1))])
     assert s["unequipped"]["los"]["count"] == 2
     counts = {mode: tuple(s[mode][what]["count"] for what in ("los", "induced_los", "nmac")) for mode in campaign.MODES}
-    assert counts == {"noncoop": (2, 1, 1), "coop": (1, 0, 0)}
+    assert counts == {"noncoop": (2, 1, 1), "coop": (1, 0, 0), "explicit": (1, 0, 0)}
+    assert s["explicit"]["follower_ticks"] == {"announced": 21, "no announcement": 3} and "follower_ticks" not in s["coop"]
+    assert "b's ticks against a: announced 21, no announcement 3" in campaign.format_report(s)
+    old = campaign.summary([{k: v for k, v in row(100.0, 120.0, 200.0).items() if k != "explicit"}])
+    assert "explicit" not in old and "coop" in old  # rows of campaigns run before the explicit mode
     assert s["noncoop"]["mean_deviation_m"] == s["coop"]["mean_deviation_m"] == 20.0
     assert s["coop"]["los"]["wilson95"][0] < 1 / 3 < s["coop"]["los"]["wilson95"][1]
     assert s["noncoop"]["both_turned"] == 2 and s["noncoop"]["mutually_exclusive"]["count"] == 1  # (0, 1): one turned
     assert s["coop"]["both_turned"] == 3 and s["coop"]["mutually_exclusive"]["count"] == 3
-    _, first = campaign.encounter(7, 0, cooperative=True)
-    assert first == campaign.encounter(7, 0, cooperative=True)[1] and all(v.cooperative for v in first.vehicles)
+    _, first = campaign.encounter(7, 0, "coop")
+    assert first == campaign.encounter(7, 0, "coop")[1] and all(v.cooperative for v in first.vehicles)
+    assert not any(v.coordinates for v in first.vehicles)
+    assert all(v.coordinates for v in campaign.encounter(7, 0, "explicit")[1].vehicles)
 
 
 def test_two_equipped_options_out_of_range_are_one_line_exit_2():

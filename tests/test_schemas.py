@@ -17,6 +17,7 @@ from uav_aca.schemas import (
     TOPICS,
     Assessment,
     AvoidanceCommand,
+    Coordination,
     ConflictAssessment,
     Cylinder,
     Detection,
@@ -137,6 +138,13 @@ EXAMPLES = {
         deviation_mps=8.1,
         threat_track_id="t1",
     ),
+    Coordination: Coordination(
+        header=Header(stamp_ns=5, seq=3, source="avoidance"),
+        vehicle="uav1",
+        with_vehicle="uav2",
+        side=[0.0, -1.0, 0.0],
+        basis="lead",
+    ),
     Health: Health(
         header=Header(stamp_ns=5, seq=9, source="avoidance"),
         service="avoidance",
@@ -186,7 +194,7 @@ EXAMPLES = {
 
 def test_examples_cover_all_message_types():
     assert set(EXAMPLES) == set(RECORDED_TYPES)
-    assert len(RECORDED_TYPES) == 12
+    assert len(RECORDED_TYPES) == 13
 
 
 # --------------------------------------------------------------------------
@@ -621,6 +629,7 @@ EXPECTED_KEYS = {
     "tracks": ("aca/uav1/estimation/tracks", Tracks),
     "assessment": ("aca/uav1/conflict/assessment", ConflictAssessment),
     "command": ("aca/uav1/avoidance/command", AvoidanceCommand),
+    "coordination": ("aca/uav1/avoidance/coordination", Coordination),
 }
 
 

@@ -70,9 +70,10 @@ TRACK_STATUSES = ("tentative", "confirmed", "coasting")
 COMMAND_MODES = ("nominal", "avoid", "emergency", "return", "contingency")
 """Values of :attr:`AvoidanceCommand.mode`."""
 
-COORDINATION_BASES = ("lead", "announced", "no announcement", "stale", "ahead", "another pair", "inconsistent")
-"""Values of :attr:`Coordination.basis`: the leader's own (implicit) rule, the leader's fresh announcement
-followed, or why the follower fell back on the implicit rule."""
+COORDINATION_BASES = ("clear", "lead", "announced", "no announcement", "stale", "ahead", "another pair",
+                      "inconsistent")
+"""Values of :attr:`Coordination.basis`: no tangent against a cooperative UAV this tick, the leader's own
+(implicit) rule, the leader's fresh announcement followed, or why the follower fell back on the implicit rule."""
 
 THREAT_CLEAR = 0
 """No predicted loss of separation within the look-ahead."""
@@ -344,8 +345,10 @@ class AvoidanceCommand(Struct, frozen=True, kw_only=True):
 class Coordination(Struct, frozen=True, kw_only=True):
     """The side of passage a cooperative UAV takes against another cooperative UAV (Definition 7, explicit).
 
-    Published by ``vehicle``'s avoidance on the ticks it avoids ``with_vehicle``
-    (``services.avoidance.coordination``): of the pair, the lower id leads and
+    Published by ``vehicle``'s avoidance every tick, so that a follower's tick
+    can wait for it (``services.avoidance.coordination``); ``"clear"`` (no
+    ``with_vehicle``, a zero ``side``) when it flies no tangent against a
+    cooperative UAV. Of a pair, the lower id leads and
     announces its side; the other flies the complement of a fresh, consistent
     announcement, else the implicit rule. ``side`` is the unit normal part, to
     ``vehicle``'s line of sight to ``with_vehicle``, of the relative velocity
@@ -354,11 +357,12 @@ class Coordination(Struct, frozen=True, kw_only=True):
 
     header: Header
     vehicle: str
-    with_vehicle: Annotated[str, Meta(description="The other cooperative UAV of the pair (its track id).")]
+    with_vehicle: Annotated[str, Meta(description='The other cooperative UAV of the pair (its track id); "" if clear.')]
     side: Annotated[list[float], Meta(min_length=3, max_length=3, description=(
-        "Unit vector [east, north, up], dimensionless: the side of passage, normal to the line of sight."))]
+        "Unit vector [east, north, up], dimensionless: the side of passage, normal to the line of sight "
+        "(zeros if clear)."))]
     basis: Annotated[str, Meta(description=(
-        '"lead" | "announced" (the leader\'s side, complemented) | the follower\'s fallback to the implicit rule: '
+        '"clear" | "lead" | "announced" (the leader\'s side, complemented) | the follower\'s fallback to the implicit rule: '
         '"no announcement" | "stale" | "ahead" (of its own state) | "another pair" | "inconsistent".'))]
 
 

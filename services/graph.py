@@ -25,10 +25,10 @@ of its vehicle (:func:`mavlink_instances`, :mod:`services.mavlink.edge`).
 
 Each stage keeps the stamp of its inputs, so a node fires when it holds one
 message of every slot for the same stamp (see :mod:`services.runtime.node`).
-A vehicle that ``coordinates`` (cooperative) publishes ``coordination[V]`` on
-the ticks it avoids another cooperative UAV, and its avoidance hears that of
-every other such vehicle as a side input: never waited for, the latest one
-stamped before the tick (one tick of latency: :mod:`services.avoidance.coordination`).
+A vehicle that ``coordinates`` (cooperative) publishes ``coordination[V]``
+every tick, and its avoidance takes that of each lower id that coordinates
+too (its leaders) one tick late (``Core.lagged``): the announcement of tick
+k is heard at k + 1, whatever came first (:mod:`services.avoidance.coordination`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from typing import Any, Callable
 
 from uav_aca.schemas import WORLD, Scenario
 from uav_aca.services.avoidance import step as avoidance
+from uav_aca.services.avoidance.coordination import leads
 from uav_aca.services.conflict import step as conflict
 from uav_aca.services.estimation import step as estimation
 from uav_aca.services.perception import step as perception
@@ -103,8 +104,8 @@ class Core:
     lead_ticks: int = 1
     live_lead_ticks: int = 1
     admits: Callable[[Any, Slot, Any], str | None] | None = None
-    side_inputs: tuple[Slot, ...] = ()
-    """Slots not joined on: the step gets the latest message of each stamped before the group's, if any."""
+    lagged: tuple[Slot, ...] = ()
+    """Inputs joined one tick late: the message of tick k is in the group of k + 1 (the first group has none)."""
 
 
 def equipped(scenario: Scenario) -> list[str]:
@@ -193,7 +194,8 @@ def _conflict(scenario: Scenario, vehicle: str) -> Core:
 def _avoidance(scenario: Scenario, vehicle: str) -> Core:
     cfg = avoidance.AvoidanceConfig.from_scenario(scenario, vehicle)
     slots = (Slot("truth", vehicle), Slot("tracks", vehicle), Slot("assessment", vehicle))
-    heard = tuple(Slot("coordination", v) for v in cfg.cooperative_ids) if cfg.coordinates else ()
+    heard = tuple(Slot("coordination", v.id) for v in scenario.vehicles
+                  if cfg.coordinates and v.coordinates and v.id in cfg.cooperative_ids and leads(v.id, vehicle))
 
     def step(state, inputs, now_ns=None):
         announcements = {s.vehicle: inputs[s] for s in heard if s in inputs}
@@ -201,14 +203,13 @@ def _avoidance(scenario: Scenario, vehicle: str) -> Core:
                                     announcements=announcements)
         if out is None:
             return state, []
-        told = avoidance.announce(state, out, inputs[slots[0]], inputs[slots[1]], cfg)
-        # The announcement first: the other UAV has it before the sim's next truth, which its tick waits for.
+        told = None if now_ns is not None else avoidance.announce(state, out, inputs[slots[0]], inputs[slots[1]], cfg)
         return state, ([] if told is None else [(Slot("coordination", vehicle), told)]) + [(Slot("command", vehicle), out)]
 
     outputs = ("command", "coordination") if cfg.coordinates else ("command",)
-    return Core("avoidance", vehicle, slots, outputs, avoidance.AvoidanceState(), step, clock=slots[0],
-                timer=step, alerts=lambda state: state.alerts, optional_outputs=("coordination",),
-                side_inputs=heard)
+    # (a live timer tick's contingency command announces nothing: the ticks' announcements are the stream)
+    return Core("avoidance", vehicle, (*slots, *heard), outputs, avoidance.AvoidanceState(), step, clock=slots[0],
+                timer=step, alerts=lambda state: state.alerts, optional_outputs=("coordination",), lagged=heard)
 
 
 def _viz(scenario: Scenario, vehicle: str, **overrides) -> Core:

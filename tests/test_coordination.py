@@ -17,7 +17,7 @@ from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
 from uav_aca.services.kernels.decision import AVOID, O_MODE, O_V, OUT, avoid_tick, initial_state
 from uav_aca.services.kernels.geometry import INF, detect_row
 from uav_aca.services.runtime.bus import MemoryBus
-from uav_aca.services.runtime.node import Node, future_reason, stale_reason, unawaited_reason, wrong_source_reason
+from uav_aca.services.runtime.node import Node, stale_reason, unawaited_reason, wrong_source_reason
 
 DT_NS = 100_000_000
 PAIR = load_scenario("""
@@ -97,20 +97,33 @@ def test_the_follower_flies_the_leaders_plane_where_the_implicit_planes_differ()
     assert angle_deg(side("a", lead), -side("b", explicit)) < 0.5  # one plane, opposite sides
     assert np.allclose(mine.side, side("b", explicit))
     assert tick("b", DT_NS, IMPLICIT_B)[2] is None  # a vehicle that does not coordinate announces nothing
+    assert clear_state_announces_clear()
+
+
+def clear_state_announces_clear():
+    """Off a conflict, a coordinating vehicle still announces, "clear": the follower's tick waits for it."""
+    me = own("a", 0)
+    far = Tracks(header=me.header, vehicle="a", tracks=[])
+    state, command = avoidance.step(avoidance.AvoidanceState(), me, far,
+                                    conflict.step(conflict.ConflictState(), me, far, CONFLICT)[1], CONFIG["a"])
+    told = avoidance.announce(state, command, me, far, CONFIG["a"])
+    return command.mode == "nominal" and told.basis == "clear" and told.side == [0.0, 0.0, 0.0]
 
 
 def test_without_a_fresh_consistent_announcement_the_follower_flies_the_implicit_rule_and_says_why():
     told = tick("a", 0)[2]
     implicit = tick("b", DT_NS, IMPLICIT_B)[1]
     e_r = np.subtract(SPEC["a"].position, SPEC["b"].position)
-    cases = {
-        "no announcement": {},
-        "stale": {"a": told},  # heard at 1.2 s, older than coordination_max_age_s (1 s)
-        "ahead": {"a": msgspec.structs.replace(told, header=Header(stamp_ns=DT_NS, seq=0, source="avoidance"))},
-        "another pair": {"a": msgspec.structs.replace(told, with_vehicle="c")},
-        "inconsistent": {"a": msgspec.structs.replace(told, side=(e_r / np.linalg.norm(e_r)).tolist())},
-    }
-    for why, announcements in cases.items():
+    clear = coordination.announcement(own("a", 0), None, [40.0, 0.0, 0.0], "", 0)
+    cases = [
+        ("no announcement", {}),
+        ("no announcement", {"a": clear}),
+        ("stale", {"a": told}),  # heard at 1.2 s, older than coordination_max_age_s (1 s)
+        ("ahead", {"a": msgspec.structs.replace(told, header=Header(stamp_ns=DT_NS, seq=0, source="avoidance"))}),
+        ("another pair", {"a": msgspec.structs.replace(told, with_vehicle="c")}),
+        ("inconsistent", {"a": msgspec.structs.replace(told, side=(e_r / np.linalg.norm(e_r)).tolist())}),
+    ]
+    for why, announcements in cases:
         state, command, mine = tick("b", 12 * DT_NS if why == "stale" else DT_NS, announcements=announcements)
         assert state.basis == mine.basis == why
         assert msgspec.structs.replace(command, header=implicit.header, answers_crc32=implicit.answers_crc32) \
@@ -124,13 +137,19 @@ def publish(bus, msg, vehicle="a"):
     bus.publish(key("coordination", vehicle, "aca"), msgspec.json.encode(msg))
 
 
-def test_the_node_refuses_forged_announcements_and_gives_the_newest_one_stamped_before_the_tick():
+def inputs_of_b(bus, stamp_ns):
+    me, trk = own("b", stamp_ns), tracks_of("b", stamp_ns)
+    for topic, msg in (("truth", me), ("tracks", trk), ("assessment",
+                                                       conflict.step(conflict.ConflictState(), me, trk, CONFLICT)[1])):
+        bus.publish(key(topic, "b", "aca"), msgspec.json.encode(msg))
+
+
+def test_the_follower_waits_for_the_leaders_announcement_of_the_tick_before_and_refuses_forged_ones():
     core = make_core("avoidance", PAIR, "b")
-    assert core.side_inputs == (Slot("coordination", "a"),) and "coordination" in core.outputs
-    assert make_core("avoidance", PAIR, "a").side_inputs == (Slot("coordination", "b"),)
+    assert core.lagged == (Slot("coordination", "a"),) and core.lagged[0] in core.inputs
+    assert "coordination" in core.outputs and make_core("avoidance", PAIR, "a").lagged == ()  # a leads: hears none
     bus = MemoryBus()
     node = Node(core, bus, "aca")
-    told = tick("a", 0)[2]
     given, real = [], core.step
 
     def step(state, inputs):
@@ -138,30 +157,28 @@ def test_the_node_refuses_forged_announcements_and_gives_the_newest_one_stamped_
         return real(state, inputs)
 
     core.step = step
+    told = tick("a", 0)[2]
+    inputs_of_b(bus, 0)
+    assert given == [None]  # the first tick has no tick before it
     publish(bus, msgspec.structs.replace(told, header=Header(stamp_ns=0, seq=0, source="sim")))
     publish(bus, msgspec.structs.replace(told, vehicle="c"))
-    publish(bus, told)
-    publish(bus, told)  # the same stamp again
+    publish(bus, msgspec.structs.replace(told, header=Header(stamp_ns=DT_NS * 50, seq=1, source="avoidance")))
     assert node.rejects[wrong_source_reason("coordination")] == 1
     assert node.rejects["coordination: `vehicle` is not 'a', the key's"] == 1
-    assert node.rejects["coordination: `header.stamp_ns` duplicate"] == 1
-    for topic, msg in (("truth", own("b", 0)), ("tracks", tracks_of("b", 0))):
-        bus.publish(key(topic, "b", "aca"), msgspec.json.encode(msg))
-    me, trk = own("b", 0), tracks_of("b", 0)
-    bus.publish(key("assessment", "b", "aca"),
-                msgspec.json.encode(conflict.step(conflict.ConflictState(), me, trk, CONFLICT)[1]))
-    assert given == [None]  # stamped 0, the tick's own stamp: not before it
-    later = msgspec.structs.replace(told, header=Header(stamp_ns=DT_NS * 50, seq=1, source="avoidance"))
-    publish(bus, later)
     assert node.rejects[unawaited_reason("coordination")] == 1  # ahead of the lockstep window
-    for topic, msg in (("truth", own("b", DT_NS)), ("tracks", tracks_of("b", DT_NS))):
-        bus.publish(key(topic, "b", "aca"), msgspec.json.encode(msg))
-    bus.publish(key("assessment", "b", "aca"), msgspec.json.encode(
-        conflict.step(conflict.ConflictState(), own("b", DT_NS), tracks_of("b", DT_NS), CONFLICT)[1]))
+    inputs_of_b(bus, DT_NS)
+    assert len(given) == 1  # b's tick 1 waits for a's announcement of tick 0
+    publish(bus, told)
     assert given[-1] == told and node.state.basis == "announced"
-    publish(bus, told)  # already given to a step: stale
+    publish(bus, told)  # its tick is past: stale
     assert node.rejects[stale_reason("coordination")] == 1
-    assert future_reason("coordination") not in node.rejects
+    clear = coordination.announcement(own("a", DT_NS), None, [40.0, 0.0, 0.0], "", 1)
+    publish(bus, clear)
+    publish(bus, clear)
+    assert node.rejects["coordination: `header.stamp_ns` duplicate"] == 1
+    inputs_of_b(bus, 2 * DT_NS)
+    assert given[-1] == clear and clear.basis == "clear" and node.state.basis == "no announcement"
+    assert sum(node.rejects.values()) == 5
 
 
 vec = st.tuples(*[st.floats(-1.0, 1.0, allow_nan=False)] * 3)

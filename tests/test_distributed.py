@@ -153,3 +153,26 @@ def test_realtime_run_paces_on_the_wall_clock_and_measures_latency(tmp_path):
                       if c.topic.endswith("/world/health/sim")]
     last = sim_health[-1]
     assert 0 < last["latency_p50_us"] <= last["latency_p99_us"] < 1e6
+
+
+@pytest.mark.timeout(400)
+def test_two_coordinating_vehicles_announce_over_zenoh_and_fly_as_in_process(tmp_path):
+    """Both cooperative UAVs `coordinate`: the leader's announcements cross Zenoh, the follower flies their
+    complement, the recording holds them, and the run is byte-identical to the in-process one."""
+    path = scenario(tmp_path, "two_equipped", duration=30.0)
+    path.write_text(path.read_text().replace("cooperative = true", "cooperative = true\ncoordinates = true"))
+    rec = tmp_path / "up.mcap"
+    up = run(["up", str(path), "--namespace", namespace(), "--out", str(tmp_path / "up"), "--record", str(rec)],
+             timeout=300)
+    assert up.returncode == 0, up.stderr[-3000:]
+    sim = run(["simulate", str(path), "--out", str(tmp_path / "sim")], timeout=240)
+    assert sim.returncode == 0, sim.stderr[-3000:]
+    assert (tmp_path / "up" / "trajectory.csv").read_bytes() == (tmp_path / "sim" / "trajectory.csv").read_bytes()
+    with open(rec, "rb") as f:
+        told = [json.loads(m.data) for _, c, m in make_reader(f).iter_messages()
+                if c.topic.endswith("/avoidance/coordination")]
+    bases = {v: [t["basis"] for t in told if t["vehicle"] == v] for v in ("east", "north")}
+    assert len(bases["east"]) == len(bases["north"]) == 601  # every tick, so that the follower can wait for it
+    assert set(bases["east"]) == {"clear", "lead"} and bases["east"].count("lead") > 500  # the lower id leads
+    assert set(bases["north"]) <= {"clear", "announced", "no announcement"}
+    assert bases["north"].count("announced") >= bases["east"].count("lead") - 1  # each heeded a tick later

@@ -33,6 +33,7 @@ from uav_aca.schemas import (
     TOPICS,
     Assessment,
     AvoidanceCommand,
+    Coordination,
     ConflictAssessment,
     Detection,
     Detections,
@@ -96,6 +97,9 @@ def sample(topic: str, vehicle: str, i: int):
         return AvoidanceCommand(header=h, vehicle=vehicle, mode="avoid" if i % 2 else "nominal",
                                 velocity=[39.8, -3.5, 0.0], roll_cmd_rad=0.3, pitch_rate_cmd_radps=0.0,
                                 speed_cmd_mps=40.0, deviation_mps=3.5, **extra)
+    if topic == "coordination":
+        return Coordination(header=h, vehicle=vehicle, with_vehicle="uav9", side=[0.0, -1.0, 0.0],
+                            basis=("lead", "announced", "stale")[i % 3])
     if topic == "health":
         return Health(header=h, service="conflict", vehicle=vehicle, inputs=10 * i, outputs=5 * i, rejects=i % 2,
                       rejects_by_reason=[RejectCount(reason="decode truth: bad", count=1)] if i % 2 else [],

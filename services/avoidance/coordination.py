@@ -9,7 +9,8 @@ that both ``coordinate``:
 
 - the lower id leads: it flies the implicit rule and, on every tick it
   avoids the other, announces the side it takes (:class:`Coordination`,
-  basis ``"lead"``);
+  basis ``"lead"``; ``"clear"`` on the others: the follower's tick waits
+  for one message of every tick, :mod:`services.graph`);
 - the other flies the complement of the leader's latest announcement when
   it is for this pair, stamped before its own state by at most
   ``coordination_max_age_s``, and consistent with its own geometry (the
@@ -75,7 +76,7 @@ def heed(own: VehicleState, tracks: list[Track], announcements: Mapping[str, Coo
             continue
         msg = announcements.get(other)
         e_r = _line_of_sight(own, track)
-        if msg is None:
+        if msg is None or msg.basis == "clear":
             basis[row] = "no announcement"
         elif msg.vehicle != other or msg.with_vehicle != own.vehicle:
             basis[row] = "another pair"
@@ -92,12 +93,14 @@ def heed(own: VehicleState, tracks: list[Track], announcements: Mapping[str, Coo
     return sense, basis
 
 
-def announcement(own: VehicleState, threat: Track, velocity: list[float], basis: str, seq: int) -> Coordination | None:
+def announcement(own: VehicleState, threat: Track | None, velocity: list[float], basis: str, seq: int) -> Coordination:
     """What ``own`` announces while it flies ``velocity`` against the cooperative ``threat``: its side, the unit
-    normal part of the relative velocity to its line of sight (None when it has none: on the line of sight)."""
-    e_r = _line_of_sight(own, threat)
+    normal part of the relative velocity to its line of sight; ``"clear"`` without a threat or a side (on the
+    line of sight)."""
+    e_r = None if threat is None else _line_of_sight(own, threat)
     side = None if e_r is None else _unit_normal(np.subtract(velocity, threat.velocity), e_r)
+    header = Header(stamp_ns=own.header.stamp_ns, seq=seq, source="avoidance")
     if side is None:
-        return None
-    return Coordination(header=Header(stamp_ns=own.header.stamp_ns, seq=seq, source="avoidance"),
-                        vehicle=own.vehicle, with_vehicle=threat.track_id, side=side.tolist(), basis=basis)
+        return Coordination(header=header, vehicle=own.vehicle, with_vehicle="", side=[0.0, 0.0, 0.0], basis="clear")
+    return Coordination(header=header, vehicle=own.vehicle, with_vehicle=threat.track_id, side=side.tolist(),
+                        basis=basis)

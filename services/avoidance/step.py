@@ -335,10 +335,12 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
 
 def announce(state: AvoidanceState, command: AvoidanceCommand, own: VehicleState, tracks: Tracks,
              config: AvoidanceConfig) -> Coordination | None:
-    """The coordination message of the tick that gave ``state`` and ``command``: while ``avoid`` steers against a
-    cooperative UAV (a vehicle that ``coordinates`` only), the side it takes; else None. Its ``seq`` is the
-    command's (rising, with gaps)."""
-    if not (config.coordinates and command.mode == COMMAND_MODES[AVOID] and state.basis):
+    """The coordination message of the tick that gave ``state`` and ``command`` (a vehicle that ``coordinates``
+    only, else None): while ``avoid`` steers against a cooperative UAV the side it takes, else ``"clear"``.
+    Its ``seq`` is the command's."""
+    if not config.coordinates:
         return None
-    threat = next(t for t in tracks.tracks if t.track_id == command.threat_track_id)
+    threat = None
+    if command.mode == COMMAND_MODES[AVOID] and state.basis:
+        threat = next(t for t in tracks.tracks if t.track_id == command.threat_track_id)
     return coordination.announcement(own, threat, command.velocity, state.basis, command.header.seq)

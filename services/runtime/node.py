@@ -11,11 +11,10 @@ producer, an implausible stamp, or a step that raises is rejected
 reason, and the node goes on. Reasons carry no values (those go to the
 log), so a flood of bad input cannot grow the health message.
 
-A core's side inputs (``Core.side_inputs``) pass the same checks but are
-never joined on: the node holds the last :data:`SIDE_KEPT` stamps of each,
-and a step gets the newest stamped before its group's (never one it gave a
-step before, never a stamp twice): what a lockstep run gives is then
-decided by the run, not by which message came first.
+A lagged input (``Core.lagged``) joins the group of the tick after its
+stamp: the message of tick k completes the group of k + 1, and the first
+group the node steps on needs none. A lockstep step thus always has the
+message of the previous tick, whichever of its inputs came first.
 
 What a plausible stamp is, is decided where it is received (:meth:`Node.admit`):
 
@@ -58,8 +57,6 @@ MAX_PENDING = 128
 """Stamps whose inputs a node gathers at once: the oldest incomplete one is dropped beyond."""
 INCOMPLETE = "incomplete inputs for a `header.stamp_ns`"
 """The reason a group dropped before all its inputs came is counted under."""
-SIDE_KEPT = 4
-"""Stamps of each side input a node holds for the steps to come."""
 RESYNC_AFTER = 3
 """Stamps in a row on one slot, each at most the lead after the one before (a stream), that re-synchronise a
 live node they are all far behind, or make a lockstep viz they are all far ahead of catch up."""
@@ -168,15 +165,10 @@ class Node:
         self.clock_seen: tuple[int, int] | None = None
         """Live: (stamp, monotonic wall ns) of the latest accepted clock input."""
         self._encoder = msgspec.json.Encoder()
-        self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type)
-                          for t in {s.topic for s in (*core.inputs, *core.side_inputs)}}
+        self._decoders = {t: msgspec.json.Decoder(TOPICS[t].type) for t in {s.topic for s in core.inputs}}
         self._slot_of: dict[str, Slot] = {}
         self._keys: dict[Slot, str] = {}
         self._pending: dict[int, dict[Slot, object]] = {}
-        self._side: dict[Slot, dict[int, object]] = {slot: {} for slot in core.side_inputs}
-        """Per side input, the messages held by stamp."""
-        self._side_given: dict[Slot, int] = {}
-        """Per side input, the stamp of the message last given to a step."""
         self.latest: dict[Slot, object] = {}
         self.last_stamp = -1
         self._newest: tuple[int, int] | None = None
@@ -194,7 +186,7 @@ class Node:
         self.step_us: deque[float] = deque(maxlen=2000)
         self.health_seq = 0
         self._last_log = -REJECT_LOG_EVERY_S
-        for slot in (*core.inputs, *core.side_inputs):
+        for slot in core.inputs:
             k = key(slot.topic, slot.vehicle, namespace)
             self._slot_of[k] = slot
             bus.subscribe(k, self.handle)
@@ -271,9 +263,8 @@ class Node:
         if why is not None and not (why == unawaited_reason(slot.topic) and self._catch_up(slot, stamp)):
             self.reject(why, f"{stamp}, the last {self.last_stamp}")
             return
-        if slot in self._side:
-            self._hold(slot, msg, stamp)
-            return
+        if slot in self.core.lagged:
+            stamp += self.core.dt_ns  # (a stamp past the window was refused above, before the shift)
         if not self.join:
             self._take_latest(slot, msg, stamp)
             return
@@ -306,7 +297,9 @@ class Node:
         clocked = self.live and slot == self.core.clock
         if clocked:
             self.clock_seen = (stamp, now)
-        if len(group) == len(self.core.inputs):
+        if len(group) == len(self.core.inputs) or (
+                self.last_stamp < 0 and len(group) == len(self.core.inputs) - len(self.core.lagged)
+                and not any(s in group for s in self.core.lagged)):
             self.fire(stamp)
         elif clocked:
             self.fire_stale(stamp)
@@ -326,33 +319,6 @@ class Node:
             self._taken[slot] = stamp  # ahead of the clock (by at most the lead): the next true one replaces it
         self.latest[slot] = msg
         self._accepted(key(slot.topic, slot.vehicle, self.namespace), slot, msg)
-
-    def _hold(self, slot: Slot, msg, stamp: int) -> None:
-        """A side input: held for the steps to come, unless its stamp was held or one as new given already."""
-        held = self._side[slot]
-        if stamp in held:
-            self.reject(f"{slot.topic}: `header.stamp_ns` duplicate", str(stamp))
-            return
-        if stamp <= self._side_given.get(slot, -1):
-            self.reject(stale_reason(slot.topic), f"{stamp}, the last given {self._side_given[slot]}")
-            return
-        held[stamp] = msg
-        if len(held) > SIDE_KEPT:
-            del held[min(held)]
-        self._accepted(key(slot.topic, slot.vehicle, self.namespace), slot, msg)
-
-    def _side_before(self, stamp: int) -> dict:
-        """Each side input's newest message stamped before ``stamp`` (the older ones dropped)."""
-        given = {}
-        for slot, held in self._side.items():
-            before = [s for s in held if s < stamp]
-            if before:
-                newest = max(before)
-                given[slot] = held[newest]
-                self._side_given[slot] = newest
-                for s in before:
-                    del held[s]
-        return given
 
     def _catch_up(self, slot: Slot, stamp: int) -> bool:
         """Lockstep, a core nothing waits for (``lead_ticks`` > 1: viz): whether ``stamp``, past its window,
@@ -398,7 +364,7 @@ class Node:
             del self._pending[old]
             self.reject(INCOMPLETE, str(old))
         self.last_stamp = stamp
-        self.run_step({**inputs, **self._side_before(stamp)} if self._side else inputs)
+        self.run_step(inputs)
 
     def fire_stale(self, stamp: int) -> None:
         """Live: the clock input moved on to ``stamp``; the older groups it opened fire, missing inputs the latest."""

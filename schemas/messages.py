@@ -362,7 +362,8 @@ class Coordination(Struct, frozen=True, kw_only=True):
         "Unit vector [east, north, up], dimensionless: the side of passage, normal to the line of sight "
         "(zeros if clear)."))]
     basis: Annotated[str, Meta(description=(
-        '"clear" | "lead" | "announced" (the leader\'s side, complemented) | the follower\'s fallback to the implicit rule: '
+        '"clear" | "lead" | "announced" (the leader\'s side, complemented) | the follower\'s fallback to the '
+        'implicit rule: '
         '"no announcement" | "stale" | "ahead" (of its own state) | "another pair" | "inconsistent".'))]
 
 

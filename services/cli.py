@@ -463,7 +463,7 @@ def cmd_encounter_model(args) -> int:
 
 
 def cmd_two_equipped(args) -> int:
-    """The two-equipped campaign class: NMAC and induced LoS with and without the cooperative rule."""
+    """The two-equipped campaign class: NMAC and induced LoS without coordination, implicit and explicit."""
     from uav_aca.schemas.scenario import Adsb
     from uav_aca.services.montecarlo import cooperative
 
@@ -538,7 +538,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", required=True, metavar="FILE.png", help="the figure")
     s.set_defaults(func=cmd_encounter_model)
 
-    s = sub.add_parser("two-equipped", help="two equipped UAVs (ADS-B), with and without the cooperative rule")
+    s = sub.add_parser("two-equipped", help="two equipped UAVs (ADS-B): no coordination, the implicit rule, explicit")
     s.add_argument("--n", type=int, default=200, help="encounters (default: 200)")
     s.add_argument("--seed", type=int, default=0, help="campaign seed: encounter i is a function of (seed, i)")
     s.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")

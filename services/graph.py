@@ -203,8 +203,9 @@ def _avoidance(scenario: Scenario, vehicle: str) -> Core:
                                     announcements=announcements)
         if out is None:
             return state, []
-        told = None if now_ns is not None else avoidance.announce(state, out, inputs[slots[0]], inputs[slots[1]], cfg)
-        return state, ([] if told is None else [(Slot("coordination", vehicle), told)]) + [(Slot("command", vehicle), out)]
+        told = None if now_ns is not None else avoidance.announce(state, out, *(inputs[s] for s in slots[:2]), cfg)
+        return state, ([] if told is None else [(Slot("coordination", vehicle), told)]) + [
+            (Slot("command", vehicle), out)]
 
     outputs = ("command", "coordination") if cfg.coordinates else ("command",)
     # (a live timer tick's contingency command announces nothing: the ticks' announcements are the stream)

@@ -181,7 +181,7 @@ def flows(scenario: Scenario, namespace: str) -> dict[str, Flows]:
         out[identity(service, vehicle)] = Flows(
             publishes={pattern(t, v, namespace) for t in core.outputs for v in produced_for}
             | {key("health", vehicle, namespace, service=service)},
-            subscribes={key(s.topic, s.vehicle, namespace) for s in (*core.inputs, *core.side_inputs)})
+            subscribes={key(s.topic, s.vehicle, namespace) for s in core.inputs})
     out[identity("sim")].subscribes.add(wildcard("health", namespace))  # it starts once every service is up
     out[RECORDER] = Flows(publishes={key("health", WORLD, namespace, service=RECORDER)},
                           subscribes={all_keys(namespace)})

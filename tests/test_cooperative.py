@@ -167,7 +167,8 @@ def test_the_campaign_counts_induced_losses_against_the_unequipped_pair():
     assert s["unequipped"]["los"]["count"] == 2
     counts = {mode: tuple(s[mode][what]["count"] for what in ("los", "induced_los", "nmac")) for mode in campaign.MODES}
     assert counts == {"noncoop": (2, 1, 1), "coop": (1, 0, 0), "explicit": (1, 0, 0)}
-    assert s["explicit"]["follower_ticks"] == {"announced": 21, "no announcement": 3} and "follower_ticks" not in s["coop"]
+    assert s["explicit"]["follower_ticks"] == {"announced": 21, "no announcement": 3}
+    assert "follower_ticks" not in s["coop"]
     assert "b's ticks against a: announced 21, no announcement 3" in campaign.format_report(s)
     old = campaign.summary([{k: v for k, v in row(100.0, 120.0, 200.0).items() if k != "explicit"}])
     assert "explicit" not in old and "coop" in old  # rows of campaigns run before the explicit mode

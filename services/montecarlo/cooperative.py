@@ -203,13 +203,14 @@ def format_report(s: dict) -> str:
              f"unequipped: NMAC {rate(s['unequipped']['nmac'])}, LoS {rate(s['unequipped']['los'])}"]
     for mode in (m for m in MODES if m in s):
         m = s[mode]
-        lines.append(f"  {mode:>7}: NMAC {rate(m['nmac'])}, LoS {rate(m['los'])}, "
+        lines.append(f"  {mode:>8}: NMAC {rate(m['nmac'])}, LoS {rate(m['los'])}, "
                      f"induced LoS {rate(m['induced_los'])}, min separation {m['min_separation_m']:.1f} m, "
                      f"mean deviation {m['mean_deviation_m']:.1f} m")
         if "both_turned" in m:
             lines.append(f"           both turned in {m['both_turned']}: opposite sides (mutually exclusive) "
                          f"{rate(m['mutually_exclusive'])}")
         if "follower_ticks" in m:
-            lines.append("           b's ticks against a: " + ", ".join(f"{k} {v}" for k, v in m["follower_ticks"].items()))
+            ticks = ", ".join(f"{k} {v}" for k, v in m["follower_ticks"].items())
+            lines.append(f"           b's ticks against a: {ticks}")
     return "\n".join(lines)
 

@@ -63,7 +63,7 @@ def heed(own: VehicleState, tracks: list[Track], announcements: Mapping[str, Coo
          cooperative_ids: list[str]) -> tuple[np.ndarray, list[str]]:
     """Each track's row of the kernel's ``sense`` (zeros: the implicit rule) and its basis, for the follower.
 
-    ``announcements`` are the latest coordination messages by announcing vehicle.
+    ``announcements``: the coordination messages heard, by announcing vehicle.
     """
     sense = np.zeros((len(tracks), 3))
     basis = [""] * len(tracks)

@@ -262,8 +262,8 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
          config: AvoidanceConfig, now_ns: int | None = None, announcements: Mapping[str, Coordination] = {}):
     """One tick: the command for ``own`` given the latest tracks and their assessment.
 
-    ``announcements``: the latest coordination message of each other
-    cooperative UAV (heeded only with ``config.coordinates``).
+    ``announcements``: by vehicle, the coordination message of each leader
+    (the graph gives that of the tick before; heeded only with ``config.coordinates``).
 
     ``now_ns`` is a live shell's timer tick while the own state is silent: the
     contingency command at that stamp once ``own`` is older than

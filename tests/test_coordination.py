@@ -1,6 +1,6 @@
-"""The explicit coordination (services/avoidance/coordination.py): agreement where the implicit rule's planes
-differ, fallback to the implicit rule, forged and stale announcements rejected, and a forged side never flies
-into a conflict."""
+"""The explicit coordination (services/avoidance/coordination.py): the follower's own side kept where it agrees,
+the complement taken where it does not, fallback to the implicit rule, forged and stale announcements rejected,
+and a forged side never flies into a conflict."""
 
 import math
 
@@ -86,18 +86,45 @@ def angle_deg(u, v):
     return math.degrees(math.acos(max(-1.0, min(1.0, float(u @ v)))))
 
 
-def test_the_follower_flies_the_leaders_plane_where_the_implicit_planes_differ():
+def same_command(command, other):
+    return msgspec.structs.replace(command, header=other.header, answers_crc32=other.answers_crc32) == other
+
+
+def test_the_follower_keeps_its_own_side_when_it_agrees_and_takes_the_complement_when_it_does_not():
     _, lead, told = tick("a", 0)
     assert told.vehicle == "a" and told.with_vehicle == "b" and told.basis == "lead"
-    _, implicit, _ = tick("b", DT_NS, IMPLICIT_B)
     assert np.allclose(side("a", lead), told.side)
-    assert angle_deg(side("a", lead), -side("b", implicit)) > 5.0  # both right, planes apart
+    _, implicit, _ = tick("b", DT_NS, IMPLICIT_B)
+    # the views differ (planes 17 degrees apart) but the senses agree: b keeps its own minimum, bit for bit
+    assert 5.0 < angle_deg(side("a", lead), -side("b", implicit)) < 90.0
     state, explicit, mine = tick("b", DT_NS, announcements={"a": told})
-    assert state.basis == mine.basis == "announced" and mine.with_vehicle == "a"
-    assert angle_deg(side("a", lead), -side("b", explicit)) < 0.5  # one plane, opposite sides
-    assert np.allclose(mine.side, side("b", explicit))
+    assert state.basis == mine.basis == "announced" and mine.with_vehicle == "a" and same_command(explicit, implicit)
+    # the leader passes on b's side of the sky (another side than the implicit rule's): b takes the complement
+    same_side = msgspec.structs.replace(told, side=side("b", implicit).tolist())
+    state, flipped, mine = tick("b", DT_NS, announcements={"a": same_side})
+    assert state.basis == "announced" and angle_deg(side("b", flipped), -side("b", implicit)) < 0.5
+    assert np.allclose(mine.side, side("b", flipped))
     assert tick("b", DT_NS, IMPLICIT_B)[2] is None  # a vehicle that does not coordinate announces nothing
     assert clear_state_announces_clear()
+
+
+def test_a_leader_forced_off_the_implicit_side_by_a_third_aircraft_is_complemented():
+    """A third aircraft c, head-on on a's right, which only a sees: a's union-of-cones answer passes b below and
+    right, 70-odd degrees off the implicit rule's plane; b, alone, would pass it level. With the announcement b
+    flies a's plane, on the other side."""
+    me = own("a", 0)
+    seen = tracks_of("a", 0)
+    seen = msgspec.structs.replace(seen, tracks=seen.tracks + [Track(
+        track_id="c", status="confirmed", position=[1500.0, -250.0, 1000.0], velocity=[-40.0, 0.0, 0.0],
+        covariance=[0.0] * 36)])
+    state, lead = avoidance.step(avoidance.AvoidanceState(), me, seen,
+                                 conflict.step(conflict.ConflictState(), me, seen, CONFLICT)[1], CONFIG["a"])
+    told = avoidance.announce(state, lead, me, seen, CONFIG["a"])
+    assert lead.threat_track_id == told.with_vehicle == "b" and told.side[2] < -0.9  # below
+    implicit = tick("b", DT_NS, IMPLICIT_B)[1]
+    assert angle_deg(np.array(told.side), -side("b", implicit)) > 60.0
+    explicit = tick("b", DT_NS, announcements={"a": told})[1]
+    assert angle_deg(np.array(told.side), -side("b", explicit)) < 0.5
 
 
 def clear_state_announces_clear():
@@ -126,8 +153,7 @@ def test_without_a_fresh_consistent_announcement_the_follower_flies_the_implicit
     for why, announcements in cases:
         state, command, mine = tick("b", 12 * DT_NS if why == "stale" else DT_NS, announcements=announcements)
         assert state.basis == mine.basis == why
-        assert msgspec.structs.replace(command, header=implicit.header, answers_crc32=implicit.answers_crc32) \
-            == implicit, why
+        assert same_command(command, implicit), why
     # the leader heeds no one: a's own announcement, even "for" it, changes nothing
     fake = msgspec.structs.replace(told, vehicle="b", with_vehicle="a")
     assert tick("a", DT_NS, announcements={"b": fake})[1].velocity == tick("a", DT_NS)[1].velocity

@@ -11,21 +11,25 @@ that both ``coordinate``:
   avoids the other, announces the side it takes (:class:`Coordination`,
   basis ``"lead"``; ``"clear"`` on the others: the follower's tick waits
   for one message of every tick, :mod:`services.graph`);
-- the other flies the complement of the leader's latest announcement when
-  it is for this pair, stamped before its own state by at most
-  ``coordination_max_age_s``, and consistent with its own geometry (the
-  side normal to its line of sight within :data:`MAX_ALONG_LINE_OF_SIGHT`):
-  the leader's side negated is the hint of its manoeuvre's plane, so the two
-  fly the same plane on opposite sides. Otherwise it falls back on the
-  implicit rule, and its own announcement's basis says why.
+- the other heeds the leader's announcement when it is for this pair,
+  stamped before its own state by at most ``coordination_max_age_s``, and
+  consistent with its own geometry (the side normal to its line of sight
+  within :data:`MAX_ALONG_LINE_OF_SIGHT`): the leader's side negated is
+  the side it must pass on. Where its own implicit side is within 45° of
+  it (the views differ by noise: the two pass on opposite sides, each at
+  its own minimum) it keeps it, bit for bit; where not (the leader flies
+  another side than the implicit rule's, e.g. the union-of-cones solve
+  against a third aircraft, or the views differ beyond the rule's margin)
+  it flies the plane of the leader's side, on the other side
+  (:func:`services.kernels.cooperative.heeded_side`). Otherwise it falls
+  back on the implicit rule, and its own announcement's basis says why.
 
 Against a forger: the node already refuses a message from another service
 than ``avoidance``, about another vehicle than its key's, or stamped
 implausibly (:mod:`services.runtime.node`); what passes only chooses the
 plane of a tangent to the other's cone, and every such tangent keeps out of
 its reserve over the look-ahead. A forged side can at worst make the
-follower pass on the other, longer side; never into a conflict
-(``tests/test_coordination.py``).
+follower pass on another side, the longer way round; never into a conflict (``tests/test_coordination.py``).
 """
 
 from __future__ import annotations

@@ -35,6 +35,10 @@ from .jit import njit
 DEFAULT_LEAN = 2.0
 """``lean``: how far right, in cone half-angles, the plane of a cooperative manoeuvre leans."""
 
+KEEP_OWN_SIDE_COS = math.cos(math.radians(45.0))
+"""A follower keeps its own implicit side when it is within 45 degrees of the side announced for it: the two
+already pass on opposite sides, each at its own minimum (:func:`heeded_side`)."""
+
 ALWAYS_SPECIAL_RAD = 0.5 * math.pi
 """The resolution's special-case tolerance that makes it take the plane through the side hint whenever
 ``u_d`` closes on the intruder (every conflict outside the reserve)."""
@@ -61,3 +65,16 @@ def cooperative_side(rx, ry, rz, ux, uy, uz, reserve, lean):
     gx, gy = gx / h, gy / h
     push = lean * math.sqrt(ux * ux + uy * uy + uz * uz) * reserve / dist
     return ux - a * ex + push * gx, uy - a * ey + push * gy, uz - a * ez
+
+
+@njit(cache=True, inline="always")
+def heeded_side(hx, hy, hz, sx, sy, sz):
+    """The side hint of a follower whose implicit hint is ``h``, given the side ``s`` a leader's announcement
+    settles for it (zeros: none): ``h`` within ``KEEP_OWN_SIDE_COS`` of ``s`` (the views differ by noise, the
+    senses agree), else ``s`` (the leader flies another side than the implicit rule's, e.g. against a third
+    aircraft, or the views differ beyond its margin). Inside the reserve (``h`` zero) the escape stays."""
+    ss = sx * sx + sy * sy + sz * sz
+    hh = hx * hx + hy * hy + hz * hz
+    if ss > 0.0 and hh > 0.0 and hx * sx + hy * sy + hz * sz < KEEP_OWN_SIDE_COS * math.sqrt(ss * hh):
+        return sx, sy, sz
+    return hx, hy, hz

@@ -74,8 +74,8 @@ The avoidance tick (the service's method, :mod:`services.avoidance.step`):
 2. fresh data (both ages at most ``stale_after_s``): the tracks flown on
    their velocities to the own state's stamp when theirs is older, then
    every track resolved on ``v_d`` with the single-cone law (``resolve_row``, side hint on
-   ``hint_row``; a row of ``lean`` above 0 on the cooperative rule's side, or on its row of ``sense``
-   when that is not zero: the side a coordination message settled),
+   ``hint_row``; a row of ``lean`` above 0 on the cooperative rule's side, or on its row of ``sense``,
+   the side a coordination message settled, where the two differ: ``cooperative.heeded_side``),
    reserves inflated by ``exit_margin`` (never beyond the current distance)
    while avoiding; the most urgent track flown (an emergency, nearest
    first, else the earliest reserve entry, ties to the lowest row); if its velocity would enter another track's reserve within
@@ -99,7 +99,7 @@ import math
 
 import numpy as np
 
-from .cooperative import ALWAYS_SPECIAL_RAD, cooperative_side
+from .cooperative import ALWAYS_SPECIAL_RAD, cooperative_side, heeded_side
 from .geometry import INF, detect_row
 from .guidance import guidance_row
 from .jit import njit
@@ -236,7 +236,8 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
 
     ``used`` (n,) gets the reserves used (hysteresis included). A row of
     ``lean`` above 0 is a cooperative UAV: its side of passage is the
-    implicit rule's (:mod:`.cooperative`) or its non-zero row of ``sense``, not the remembered side. Selections
+    implicit rule's (:mod:`.cooperative`), or its row of ``sense`` where the two differ
+    (:func:`.cooperative.heeded_side`), not the remembered side. Selections
     follow Python's ``min`` (the first of equals wins), so the service's
     earlier per-row loop is reproduced bit for bit.
     """
@@ -263,8 +264,7 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
         tol = side_tol
         if lean[k] > 0.0:
             hx, hy, hz = cooperative_side(rx, ry, rz, vdx - vix, vdy - viy, vdz - viz, res, lean[k])
-            if sense[k, 0] != 0.0 or sense[k, 1] != 0.0 or sense[k, 2] != 0.0:
-                hx, hy, hz = sense[k, 0], sense[k, 1], sense[k, 2]
+            hx, hy, hz = heeded_side(hx, hy, hz, sense[k, 0], sense[k, 1], sense[k, 2])
             tol = ALWAYS_SPECIAL_RAD
         elif k == hint_row:
             hx, hy, hz = state_f[F_SIDE], state_f[F_SIDE + 1], state_f[F_SIDE + 2]

@@ -1,14 +1,15 @@
 """The explicit coordination of two cooperative UAVs (Definition 7 over Zenoh): who leads, what is heeded.
 
 The implicit rule (:mod:`services.kernels.cooperative`) needs no message, but
-the two UAVs agree only while their views of the relative velocity differ by
-less than its margin (``(lean - 1)`` cone half-angles): noisy tracks, a late
-track, a slow closing speed can put both on the same side of the sky. An
-announcement settles it whatever the views. Per pair of cooperative UAVs
-that both ``coordinate``:
+it is right only while each UAV flies the side the rule gives it and their
+views of the relative velocity differ by less than its margin (``(lean - 1)``
+cone half-angles): a third aircraft only one of them sees (the union-of-cones
+solve flies its own side), or views beyond the margin, can put both on the
+same side of the sky. An announcement settles it. Per pair of cooperative
+UAVs that both ``coordinate``:
 
-- the lower id leads: it flies the implicit rule and, on every tick it
-  avoids the other, announces the side it takes (:class:`Coordination`,
+- the lower id leads: it flies as without the message and, on every tick it
+  flies a tangent against the other, announces the side it takes (:class:`Coordination`,
   basis ``"lead"``; ``"clear"`` on the others: the follower's tick waits
   for one message of every tick, :mod:`services.graph`);
 - the other heeds the leader's announcement when it is for this pair,
@@ -29,7 +30,8 @@ than ``avoidance``, about another vehicle than its key's, or stamped
 implausibly (:mod:`services.runtime.node`); what passes only chooses the
 plane of a tangent to the other's cone, and every such tangent keeps out of
 its reserve over the look-ahead. A forged side can at worst make the
-follower pass on another side, the longer way round; never into a conflict (``tests/test_coordination.py``).
+follower pass on another side, the longer way round; never into a conflict
+(``tests/test_coordination.py``).
 """
 
 from __future__ import annotations

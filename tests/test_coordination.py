@@ -9,7 +9,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uav_aca.schemas import Coordination, Header, Track, Tracks, VehicleState, key, load_scenario
+from uav_aca.schemas import Header, Track, Tracks, VehicleState, key, load_scenario
 from uav_aca.services.avoidance import coordination, step as avoidance
 from uav_aca.services.conflict import step as conflict
 from uav_aca.services.graph import Slot, make_core

@@ -260,6 +260,10 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     the point mass (``services.kernels.dynamics``, the default and the
     Monte Carlo campaign's) or JSBSim's Cessna 172P behind an inner loop
     (``services.sim.jsbsim_fdm``; the ``jsbsim`` extra).
+
+    A cooperative vehicle that ``coordinates`` also announces its side of
+    passage over Zenoh and heeds the announcement of the lower id of a pair
+    (``services.avoidance.coordination``), else falls back on the implicit rule.
     """
 
     id: Annotated[str, Meta(pattern=VEHICLE_ID_PATTERN, description=(
@@ -282,6 +286,7 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     dynamics: Annotated[Literal["point_mass", "jsbsim"], Meta(description=(
         "Equipped: the flight model of its commands, the point mass or JSBSim's c172p behind an inner loop."))
     ] = "point_mass"
+    coordinates: bool = False
 
     def __post_init__(self) -> None:
         if (self.position is UNSET) == (self.position_geodetic is UNSET):
@@ -294,6 +299,8 @@ class VehicleSpec(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
             raise ValueError("`cooperative` vehicles are equipped (equipped = true)")
         if self.dynamics != "point_mass" and not self.equipped:
             raise ValueError("`dynamics` flies commands: only equipped vehicles take it (equipped = true)")
+        if self.coordinates and not self.cooperative:
+            raise ValueError("vehicles that `coordinates` are cooperative (cooperative = true)")
         # The ground speed is piecewise linear in time: its minimum is at a start or an end.
         speed = math.hypot(self.velocity[0], self.velocity[1])
         for t in sorted({m.start_s for m in self.manoeuvres} | {m.start_s + m.duration_s for m in self.manoeuvres}):

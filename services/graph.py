@@ -10,7 +10,7 @@ Per equipped vehicle V (``own`` = V, ``all`` = every vehicle)::
     truth[all]                   -> perception[V] -> detections[V]
     detections[V]                -> estimation[V] -> tracks[V]
     truth[V], tracks[V]          -> conflict[V]   -> assessment[V]
-    truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V]
+    truth[V], tracks[V], assessment[V] -> avoidance[V] -> command[V] (+ coordination[V])
     command[every equipped]      -> sim           -> truth[all] (next tick)
     truth[all], tracks[V], assessment[V], command[V] -> viz[V] -> viz_scene[V], viz_log[V], viz_tf[V]
 
@@ -25,6 +25,10 @@ of its vehicle (:func:`mavlink_instances`, :mod:`services.mavlink.edge`).
 
 Each stage keeps the stamp of its inputs, so a node fires when it holds one
 message of every slot for the same stamp (see :mod:`services.runtime.node`).
+A vehicle that ``coordinates`` (cooperative) publishes ``coordination[V]``
+every tick, and its avoidance takes that of each lower id that coordinates
+too (its leaders) one tick late (``Core.lagged``): the announcement of tick
+k is heard at k + 1, whatever came first (:mod:`services.avoidance.coordination`).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from typing import Any, Callable
 
 from uav_aca.schemas import WORLD, Scenario
 from uav_aca.services.avoidance import step as avoidance
+from uav_aca.services.avoidance.coordination import leads
 from uav_aca.services.conflict import step as conflict
 from uav_aca.services.estimation import step as estimation
 from uav_aca.services.perception import step as perception
@@ -99,6 +104,8 @@ class Core:
     lead_ticks: int = 1
     live_lead_ticks: int = 1
     admits: Callable[[Any, Slot, Any], str | None] | None = None
+    lagged: tuple[Slot, ...] = ()
+    """Inputs joined one tick late: the message of tick k is in the group of k + 1 (the first group has none)."""
 
 
 def equipped(scenario: Scenario) -> list[str]:
@@ -187,13 +194,23 @@ def _conflict(scenario: Scenario, vehicle: str) -> Core:
 def _avoidance(scenario: Scenario, vehicle: str) -> Core:
     cfg = avoidance.AvoidanceConfig.from_scenario(scenario, vehicle)
     slots = (Slot("truth", vehicle), Slot("tracks", vehicle), Slot("assessment", vehicle))
+    heard = tuple(Slot("coordination", v.id) for v in scenario.vehicles
+                  if cfg.coordinates and v.coordinates and v.id in cfg.cooperative_ids and leads(v.id, vehicle))
 
     def step(state, inputs, now_ns=None):
-        state, out = avoidance.step(state, *(inputs[s] for s in slots), cfg, now_ns=now_ns)
-        return state, [] if out is None else [(Slot("command", vehicle), out)]
+        announcements = {s.vehicle: inputs[s] for s in heard if s in inputs}
+        state, out = avoidance.step(state, *(inputs[s] for s in slots), cfg, now_ns=now_ns,
+                                    announcements=announcements)
+        if out is None:
+            return state, []
+        told = None if now_ns is not None else avoidance.announce(state, out, *(inputs[s] for s in slots[:2]), cfg)
+        return state, ([] if told is None else [(Slot("coordination", vehicle), told)]) + [
+            (Slot("command", vehicle), out)]
 
-    return Core("avoidance", vehicle, slots, ("command",), avoidance.AvoidanceState(), step, clock=slots[0],
-                timer=step, alerts=lambda state: state.alerts)
+    outputs = ("command", "coordination") if cfg.coordinates else ("command",)
+    # (a live timer tick's contingency command announces nothing: the ticks' announcements are the stream)
+    return Core("avoidance", vehicle, (*slots, *heard), outputs, avoidance.AvoidanceState(), step, clock=slots[0],
+                timer=step, alerts=lambda state: state.alerts, optional_outputs=("coordination",), lagged=heard)
 
 
 def _viz(scenario: Scenario, vehicle: str, **overrides) -> Core:

@@ -11,6 +11,11 @@ producer, an implausible stamp, or a step that raises is rejected
 reason, and the node goes on. Reasons carry no values (those go to the
 log), so a flood of bad input cannot grow the health message.
 
+A lagged input (``Core.lagged``) joins the group of the tick after its
+stamp: the message of tick k completes the group of k + 1, and the first
+group the node steps on needs none. A lockstep step thus always has the
+message of the previous tick, whichever of its inputs came first.
+
 What a plausible stamp is, is decided where it is received (:meth:`Node.admit`):
 
 * lockstep: the next stamp is known. The sim waits on its tick k
@@ -258,6 +263,8 @@ class Node:
         if why is not None and not (why == unawaited_reason(slot.topic) and self._catch_up(slot, stamp)):
             self.reject(why, f"{stamp}, the last {self.last_stamp}")
             return
+        if slot in self.core.lagged:
+            stamp += self.core.dt_ns  # (a stamp past the window was refused above, before the shift)
         if not self.join:
             self._take_latest(slot, msg, stamp)
             return
@@ -290,7 +297,9 @@ class Node:
         clocked = self.live and slot == self.core.clock
         if clocked:
             self.clock_seen = (stamp, now)
-        if len(group) == len(self.core.inputs):
+        if len(group) == len(self.core.inputs) or (
+                self.last_stamp < 0 and len(group) == len(self.core.inputs) - len(self.core.lagged)
+                and not any(s in group for s in self.core.lagged)):
             self.fire(stamp)
         elif clocked:
             self.fire_stale(stamp)

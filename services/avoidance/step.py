@@ -12,8 +12,13 @@ route tracking, and back to the route):
 - ``avoid``: the desired velocity enters a reserve sphere within the
   look-ahead; fly the minimum-deviation tangent velocity (eq. 25 with the
   exact speed limits).
-- ``emergency``: already inside a reserve sphere; fly straight away from the
-  intruder at full speed until outside, then tangent again.
+- ``emergency``: inside a reserve sphere closer than its held floor
+  (``core_m``); fly straight away from the intruder at full speed until
+  outside, then tangent again. Inside a reserve but at least ``core_m``
+  from its track (inside by the track's uncertainty only) the reserve is
+  *held*: the velocity nearest the route's that does not close on it.
+  A threat whose track is deleted while avoiding is flown on as a *ghost*
+  for ``ghost_s`` (``kernels.decision``).
 - ``return``: the conflict is over; fly the route law, which converges back
   on the leg, until the cross-track error is below ``rejoin_cross_track_m``.
 - ``contingency``: the data are stale (below).
@@ -74,10 +79,12 @@ import numpy as np
 from uav_aca.schemas import (AVOIDANCE_TRIGGERS, AvoidanceCommand, ConflictAssessment, Header, Scenario, Track,
                              Tracks, VehicleState, crc32_of)
 from uav_aca.services.kernels.decision import (
-    AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_MODE, I_SINCE,
-    I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT, avoid_params, avoid_tick,
+    AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_GHOST, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_GHOST,
+    I_GHOST_LIVE, I_MODE, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT,
+    avoid_params, avoid_tick,
 )
 from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
+from uav_aca.services.kernels.resolution import reserve_radius_row
 from uav_aca.services.kernels.guidance import guidance_commands
 from uav_aca.services.kernels.route import planned_path, route_desired_velocity
 
@@ -90,6 +97,11 @@ _UNSET3 = (math.nan, math.nan, math.nan)
 _ZERO3 = (0.0, 0.0, 0.0)
 _NO_TRACKS = np.empty((0, 3))
 _NO_RESERVES = np.empty(0)
+_ZERO7 = (0.0,) * 7
+HOLD_MARGIN_M = 30.0
+"""How far beyond the reserve's core a reserve is held rather than escaped (m): the estimate's error the held
+distance may hide. Measured on branch ``ghost`` (classes model, seed 4, 2,000 encounters): 0 m gave 38 escapes
+but 73 LoS against 61; 30 m gave 117 escapes, 56 LoS."""
 
 
 class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
@@ -125,6 +137,13 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     cooperative_ids: list[str] = []
     """Track ids of the cooperative UAVs (empty unless this one is cooperative too)."""
     cooperative_lean: float = DEFAULT_LEAN
+    core_m: float = 0.0
+    """The held floor: inside a reserve at this distance or more from the track, the reserve is held (shrunk to
+    just inside the distance: the velocity nearest ``v_d`` that does not close, no escape); 0: none held.
+    :meth:`from_scenario` sets the reserve's core ``S + a t_r^2 / 2 + extra`` (the reserve without ``k sigma``)
+    plus :data:`HOLD_MARGIN_M`."""
+    ghost_s: float = 10.0
+    """How long a threat whose track was deleted while avoiding is flown on as a ghost (0: not)."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -159,6 +178,9 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             trigger=gd.trigger,
             cooperative_ids=[v.id for v in scenario.vehicles if v.cooperative and v.id != vehicle]
             if spec.cooperative else [],
+            core_m=reserve_radius_row(scenario.separation.minimum_m, scenario.reserve.intruder_accel_mps2,
+                                      scenario.reserve.response_s, 0.0, scenario.reserve.k_sigma,
+                                      scenario.reserve.extra_m) + HOLD_MARGIN_M,
         )
 
     def __post_init__(self) -> None:
@@ -198,7 +220,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             min_leg_m=MIN_LEG_M, exit_margin=self.exit_margin, hold_s=self.hold_s,
             rejoin_cross_track_m=self.rejoin_cross_track_m, side_hold_rad=self.side_hold_rad,
             stale_after_s=self.stale_after_s, contingency_hold_s=self.contingency_hold_s,
-            fallback=FALLBACKS.index(self.contingency_fallback),
+            fallback=FALLBACKS.index(self.contingency_fallback), core_m=self.core_m, ghost_s=self.ghost_s,
         )
 
 
@@ -227,6 +249,11 @@ class AvoidanceState(msgspec.Struct, frozen=True, kw_only=True):
     safe_velocity: list[float] = []
     contingency_since_ns: int = -1
     alerts: list[str] = []
+    ghost: list[float] = []
+    """The threat's last estimate (position, velocity, reserve) at ``ghost_stamp_ns`` (-1: none);
+    ``ghost_live`` 1 while its track lives, 0 once it is a ghost."""
+    ghost_stamp_ns: int = -1
+    ghost_live: int = 0
 
 
 def _assessed_tracks(tracks: Tracks, assessment: ConflictAssessment, floor: int) -> list[tuple[Track, float]]:
@@ -276,9 +303,9 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
     hint_row = next((row for row, (t, _) in enumerate(threats) if t.track_id == state.threat), -1)
     # The kernel's state, in its F_* and I_* order.
     state_f = np.array([state.roll_cmd_rad, *(state.leg_start or _UNSET3), state.clear_s, *(state.side or _ZERO3),
-                        *(state.safe_velocity or _UNSET3)])
+                        *(state.safe_velocity or _UNSET3), *(state.ghost or _ZERO7)])
     state_i = np.array([MODE_CODES[state.mode], state.wp_index, max(state.last_stamp_ns, state.timer_ns),
-                        state.contingency_since_ns], dtype=np.int64)
+                        state.contingency_since_ns, state.ghost_stamp_ns, state.ghost_live], dtype=np.int64)
     data_stamp = min(tracks.header.stamp_ns, assessment.header.stamp_ns)
     out = np.empty(OUT)
     lean = None  # (a non-cooperative vehicle calls the kernel as the Monte Carlo engine does)
@@ -307,6 +334,7 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
         timer_ns=state.timer_ns if now_ns is None else stamp,
         safe_velocity=state.safe_velocity if math.isnan(f[F_SAFE]) else f[F_SAFE:F_SAFE + 3],
         contingency_since_ns=i[I_SINCE],
+        ghost=f[F_GHOST:F_GHOST + 7] if i[I_GHOST] >= 0 else [], ghost_stamp_ns=i[I_GHOST], ghost_live=i[I_GHOST_LIVE],
         alerts=_alerts(stamp, own_stamp, data_stamp, config) if mode == CONTINGENCY else [],
     )
     return new_state, command

@@ -53,13 +53,17 @@ state_i (STATE_I,), out (OUT,), lean (K,) = None)``
       start (NaN: unset, the own position is taken); ``F_CLEAR`` time clear
       of every inflated reserve (s); ``F_SIDE:F_SIDE + 3`` relative velocity
       last flown against the threat (zeros: none); ``F_SAFE:F_SAFE + 3`` the
-      velocity commanded on the last tick with fresh data (NaN: none).
+      velocity commanded on the last tick with fresh data (NaN: none);
+      ``F_GHOST:F_GHOST + 7`` the threat's last estimate (position at
+      ``I_GHOST``, velocity, reserve).
     - ``state_i``: ``I_MODE`` avoidance mode (``NOMINAL``, ``AVOID``,
       ``EMERGENCY``, ``RETURN``; a contingency leaves it as it was);
       ``I_WP`` waypoint flown to; ``I_STAMP`` stamp of the last tick, own
       state or timer (-1 before the first: the guidance step is then
       ``dt_s``; a tick older than it steps by 0); ``I_SINCE`` start of the
-      current contingency (-1: none).
+      current contingency (-1: none); ``I_GHOST`` the stamp of the threat's
+      last estimate (-1: none), ``I_GHOST_LIVE`` 1 while its track lives, 0
+      once it is a ghost.
 
     ``out`` gets ``O_MODE`` (the command's mode code, ``CONTINGENCY``
     included), ``O_V:O_V + 3`` commanded velocity, ``O_ROLL``, ``O_Q``
@@ -76,7 +80,16 @@ The avoidance tick (the service's method, :mod:`services.avoidance.step`):
    every track resolved on ``v_d`` with the single-cone law (``resolve_row``, side hint on
    ``hint_row``; a row of ``lean`` above 0 on the cooperative rule's side),
    reserves inflated by ``exit_margin`` (never beyond the current distance)
-   while avoiding; the most urgent track flown (an emergency, nearest
+   while avoiding; a *held* reserve, the UAV inside it but at least
+   ``core_m`` from its track (inside by the track's uncertainty only), is
+   shrunk to just inside the current distance, so no velocity closing on that
+   track is flown and none is an emergency (the nearest held track names the
+   threat while nothing else does, so the mode stays ``avoid``); a *ghost*:
+   when the threat's track is gone while avoiding (``hint_row`` -1: the
+   tracker deleted it), its last estimate flown straight on with its last
+   reserve is resolved like a track for ``ghost_s`` (it names the threat as
+   the mode ``avoid``, with ``O_CHOSEN`` -1), so the UAV does not turn back
+   to its route toward an intruder it no longer sees; the most urgent track flown (an emergency, nearest
    first, else the earliest reserve entry, ties to the lowest row); if its velocity would enter another track's reserve within
    the look-ahead, the union-of-cones velocity instead (``multi.many_row``,
    at most ``multi.MAX_CONES`` cones solved together, the most urgent, the
@@ -133,17 +146,22 @@ AVOID_PARAMS = (
     "tau_s", "roll_max_rad", "roll_rate_max_radps", "pitch_rate_max_radps", "heading_deadband_rad",
     "path_deadband_rad", "heading_hold_speed_mps", "route_lookahead_m", "waypoint_acceptance_m", "min_leg_m",
     "exit_margin", "hold_s", "rejoin_cross_track_m", "side_hold_rad", "stale_after_s", "contingency_hold_s",
-    "fallback",
+    "fallback", "core_m", "ghost_s",
 )
-"""The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code)."""
+"""The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code; ``core_m`` the held floor, the
+reserve's core ``S + a t_r^2 / 2 + extra`` plus a margin, 0: no held reserve; ``ghost_s`` how long a deleted
+threat's ghost is kept, 0: none)."""
 (P_CRUISE, P_LOOKAHEAD, P_DT, P_V_MIN, P_V_MAX, P_TAU, P_ROLL_MAX, P_ROLL_RATE, P_Q_MAX, P_HEADING_DB,
  P_PATH_DB, P_HOLD_SPEED, P_ROUTE_LOOKAHEAD, P_ACCEPTANCE, P_MIN_LEG, P_EXIT_MARGIN, P_HOLD, P_REJOIN,
- P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK) = range(len(AVOID_PARAMS))
+ P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST) = range(len(AVOID_PARAMS))
 
-F_ROLL, F_LEG, F_CLEAR, F_SIDE, F_SAFE = 0, 1, 4, 5, 8
-STATE_F = 11
-I_MODE, I_WP, I_STAMP, I_SINCE = range(4)
-STATE_I = 4
+HELD = 1.0 - 1e-9
+"""A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""
+
+F_ROLL, F_LEG, F_CLEAR, F_SIDE, F_SAFE, F_GHOST = 0, 1, 4, 5, 8, 11
+STATE_F = 18
+I_MODE, I_WP, I_STAMP, I_SINCE, I_GHOST, I_GHOST_LIVE = range(6)
+STATE_I = 6
 O_MODE, O_V, O_ROLL, O_Q, O_SPEED, O_DEV, O_WP, O_CHOSEN = 0, 1, 4, 5, 6, 7, 8, 11
 OUT = 12
 
@@ -174,6 +192,7 @@ def initial_state():
     state_i = np.zeros(STATE_I, np.int64)
     state_i[I_STAMP] = -1
     state_i[I_SINCE] = -1
+    state_i[I_GHOST] = -1
     return state_f, state_i
 
 
@@ -232,7 +251,8 @@ def _conflict_free(px, py, pz, cx, cy, cz, p_tr, v_tr, reserve, n, horizon):
 def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used, lean):
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
-    ``used`` (n,) gets the reserves used (hysteresis included). A row of
+    ``used`` (n,) gets the reserves used (hysteresis included; a held one, the UAV inside it at least
+    ``core_m`` from the track, shrunk to just inside the current distance). A row of
     ``lean`` above 0 is a cooperative UAV: its side of passage is the
     implicit rule's (:mod:`.cooperative`), not the remembered side. Selections
     follow Python's ``min`` (the first of equals wins), so the service's
@@ -241,8 +261,10 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     horizon, v_min, v_max, side_tol = prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_SIDE_HOLD]
     inflate = mode == AVOID or mode == EMERGENCY
     grow = 1.0 + prm[P_EXIT_MARGIN]
+    core = prm[P_CORE]
     em_k, em_d, em_x, em_y, em_z = -1, 0.0, 0.0, 0.0, 0.0
     ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = -1, 0.0, MODE_NONE, 0.0, 0.0, 0.0
+    he_k, he_d = -1, 0.0
     for k in range(n):
         pix, piy, piz = p_tr[k, 0], p_tr[k, 1], p_tr[k, 2]
         vix, viy, viz = v_tr[k, 0], v_tr[k, 1], v_tr[k, 2]
@@ -255,6 +277,10 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
                 limit = distance
             if limit > res:
                 res = limit
+        if 0.0 < core <= distance < res:  # inside by the track's uncertainty only: held, no closing velocity
+            res = distance * HELD
+            if he_k < 0 or distance < he_d:
+                he_k, he_d = k, distance
         used[k] = res
         t_in = detect_row(rx, ry, rz, vdx - vix, vdy - viy, vdz - viz, res, horizon, INF)[3]
         hx, hy, hz = 0.0, 0.0, 0.0
@@ -272,8 +298,8 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
             ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = k, t_in, m, x, y, z
     if em_k >= 0:
         return MODE_EMERGENCY, em_x, em_y, em_z, em_k
-    if ac_k < 0:
-        return MODE_NONE, vdx, vdy, vdz, -1
+    if ac_k < 0:  # the nearest held track, if any, keeps the avoidance engaged while the UAV is inside it
+        return MODE_NONE, vdx, vdy, vdz, he_k
     # (no row is an emergency here, so the chosen one is a tangent)
     if n > 1 and not _conflict_free(px, py, pz, ac_x, ac_y, ac_z, p_tr, v_tr, used, n, horizon):
         v_d = np.empty(3)
@@ -336,11 +362,44 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
     else:
         # 2. the resolution and the mode machine
         since = -1
-        res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz,
-                                                _at(p_tr, v_tr, n, (own_stamp_ns - tracks_stamp_ns) * 1e-9), v_tr,
-                                                reserve, n, hint_row, mode, prm, state_f, np.empty(n), lean)
+        p_at = _at(p_tr, v_tr, n, (own_stamp_ns - tracks_stamp_ns) * 1e-9)
+        avoiding = mode == AVOID or mode == EMERGENCY
+        if state_i[I_GHOST] >= 0 and state_i[I_GHOST_LIVE] == 1 and hint_row < 0 and avoiding:
+            state_i[I_GHOST_LIVE] = 0  # the threat's track was deleted while avoiding: from now on its ghost
+        ghost, age = False, 0.0
+        if state_i[I_GHOST] >= 0 and state_i[I_GHOST_LIVE] == 0:
+            age = (own_stamp_ns - state_i[I_GHOST]) * 1e-9
+            ghost = 0.0 <= age <= prm[P_GHOST]
+            if not ghost:
+                state_i[I_GHOST] = -1
+        m = n
+        p_r, v_r, res_r, lean_r = p_at, v_tr, reserve, lean
+        if ghost:  # the last estimate flown straight on, its reserve held, resolved like any track
+            m = n + 1
+            p_r, v_r, res_r, lean_r = np.empty((m, 3)), np.empty((m, 3)), np.empty(m), np.zeros(m)
+            for k in range(n):
+                for j in range(3):
+                    p_r[k, j], v_r[k, j] = p_at[k, j], v_tr[k, j]
+                res_r[k], lean_r[k] = reserve[k], lean[k]
+            for j in range(3):
+                v_r[n, j] = state_f[F_GHOST + 3 + j]
+                p_r[n, j] = state_f[F_GHOST + j] + age * v_r[n, j]
+            res_r[n] = state_f[F_GHOST + 6]
+        res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_r, v_r, res_r, m, hint_row,
+                                                mode, prm, state_f, np.empty(m), lean_r)
+        record = chosen if chosen < n else -1
+        if record < 0 and avoiding and chosen < 0:
+            record = hint_row
+        if record >= 0 and prm[P_GHOST] > 0.0:  # the threat's last estimate, at the own state's time
+            for j in range(3):
+                state_f[F_GHOST + j], state_f[F_GHOST + 3 + j] = p_at[record, j], v_tr[record, j]
+            state_f[F_GHOST + 6] = reserve[record]
+            state_i[I_GHOST], state_i[I_GHOST_LIVE] = own_stamp_ns, 1
         new_mode = mode
-        if chosen >= 0:
+        if chosen >= n:  # the ghost names the threat (no track does: the caller sees none)
+            new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID
+            chosen = -1
+        elif chosen >= 0:
             new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID
             state_f[F_SIDE] = cx - v_tr[chosen, 0]
             state_f[F_SIDE + 1] = cy - v_tr[chosen, 1]

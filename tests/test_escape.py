@@ -148,3 +148,15 @@ def test_the_service_keeps_the_ghost_in_its_state_and_flies_what_the_kernel_flie
     kernel = _tick(config, 100_000_000, [], [], -1, kernel_state)
     np.testing.assert_allclose(cmd.velocity, kernel[decision.O_V:decision.O_V + 3], atol=1e-9)
     assert math.dist(cmd.velocity, [40.0, 0.0, 0.0]) > 1.0
+
+
+@pytest.mark.parametrize("index", [4, 20])
+def test_campaign_encounters_that_escaped_now_hold_the_coasting_track(index):
+    """Encounters 4 (climbing) and 20 (overtaking) of seed 4, the classes model: under the paper's escape
+    alone both flew V_max away from a track coasting out of the radar's view, whose reserve had grown over
+    the UAV beyond the held floor as it passed (measured: main at b850275 escaped in both, 229 m and 227 m
+    of separation). The held reserve flies on: avoiding, no escape, separation kept."""
+    scenario, _ = generator.encounter(4, index, generator.GeneratorConfig(model="classes"))
+    result = engine.fly([scenario])[0]
+    assert result["alerted"] and not result["emergency"]
+    assert not result["los_equipped"] and result["min_separation_equipped_m"] > 205.0

@@ -30,6 +30,17 @@ def _load(path: str):
         sys.exit(2)
 
 
+def _firmware(args, verb: str) -> None:
+    """``--firmware`` with ``--vehicle-type``: a pair the MAVLink edge does not command is one line, exit 2."""
+    from uav_aca.services.mavlink import codec
+
+    try:
+        codec.modes_of(args.firmware, args.vehicle_type)
+    except ValueError as exc:
+        print(f"{verb}: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
 def cmd_schemas(args) -> int:
     from uav_aca.schemas import write_schemas
 
@@ -170,9 +181,10 @@ def cmd_service(args) -> int:
         from uav_aca.services.graph import mavlink_instances
         from uav_aca.services.mavlink.edge import EdgeConfig, serve_edge
 
+        _firmware(args, "aca service mavlink")
         try:
             config = EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=args.stale_after,
-                                              vehicle_type=args.vehicle_type)
+                                              vehicle_type=args.vehicle_type, firmware=args.firmware)
             pipeline = set(mavlink_instances(scenario, vehicle)[1:])
         except ValueError as exc:
             sys.exit(f"aca service mavlink: {exc}")
@@ -234,9 +246,10 @@ def cmd_up(args) -> int:
     if args.mavlink:
         from uav_aca.services.launch import up_mavlink
 
+        _firmware(args, "aca up")
         try:
             up_mavlink(args.scenario, args.mavlink, vehicle=args.vehicle, stale_after_s=args.stale_after,
-                       vehicle_type=args.vehicle_type,
+                       vehicle_type=args.vehicle_type, firmware=args.firmware,
                        connect=args.connect, namespace=args.namespace, out=Path(args.out) if args.out else None,
                        record=args.record,
                        restart=RestartPolicy(max_restarts=args.max_restarts, backoff_s=args.restart_backoff))
@@ -277,9 +290,10 @@ def cmd_autopilot(args) -> int:
     from uav_aca.services.mavlink import autopilot, link
 
     scenario = _load(args.scenario)
+    _firmware(args, "aca autopilot")
     try:
         config = autopilot.config_from_scenario(scenario, args.vehicle, speed=args.speed,
-                                                vehicle_type=args.vehicle_type)
+                                                vehicle_type=args.vehicle_type, firmware=args.firmware)
     except StopIteration:
         sys.exit("aca autopilot: the scenario needs an equipped vehicle with a route and an unequipped intruder")
     conn = link.connect(args.endpoint, link.AUTOPILOT)
@@ -607,6 +621,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--vehicle-type", choices=["copter", "plane"], default="copter",
                    help="with --mavlink: copter (ArduCopter GUIDED velocity setpoints) or plane (ArduPlane "
                         "GUIDED attitude targets: the guidance law's bank and pitch rate)")
+    s.add_argument("--firmware", choices=["ardupilot", "px4"], default="ardupilot",
+                   help="with --mavlink: whose modes the edge commands: ardupilot (GUIDED/AUTO/LOITER, default) or "
+                        "px4 (OFFBOARD/AUTO.MISSION/AUTO.LOITER; copter only)")
     s.add_argument("--stale-after", type=float, default=2.0, metavar="S",
                    help="with --mavlink: no GLOBAL_POSITION_INT for S seconds is a lost link (default: 2)")
     s.set_defaults(func=cmd_up)
@@ -619,6 +636,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default: 1)")
     s.add_argument("--vehicle-type", choices=["copter", "plane"], default="copter",
                    help="an ArduCopter-like copter (default) or an ArduPlane-like plane (the point-mass model)")
+    s.add_argument("--firmware", choices=["ardupilot", "px4"], default="ardupilot",
+                   help="ArduPilot's modes (default) or PX4's (copter only: OFFBOARD with its setpoint rules)")
     s.set_defaults(func=cmd_autopilot)
 
     s = sub.add_parser("certs", help="a development CA and one certificate per service identity (aca up --secure)")
@@ -695,6 +714,8 @@ def parser() -> argparse.ArgumentParser:
                    help="mavlink only: no GLOBAL_POSITION_INT for S seconds is a lost link (default: 2)")
     s.add_argument("--vehicle-type", choices=["copter", "plane"], default="copter",
                    help="mavlink only: copter (velocity setpoints) or plane (attitude targets)")
+    s.add_argument("--firmware", choices=["ardupilot", "px4"], default="ardupilot",
+                   help="mavlink only: whose modes the edge commands (px4: copter only)")
     s.set_defaults(func=cmd_service)
 
     s = sub.add_parser("router", help="run a Zenoh router")

@@ -432,14 +432,16 @@ def up(scenario_path: str, *, connect: str | None = None, namespace: str = "aca"
 
 
 def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None, stale_after_s: float = 2.0,
-               vehicle_type: str = "copter", connect: str | None = None, namespace: str = "aca",
+               vehicle_type: str = "copter", firmware: str = "ardupilot", connect: str | None = None,
+               namespace: str = "aca",
                out: Path | None = None, record: str | Path | None = None, restart: RestartPolicy = RestartPolicy(),
                log=sys.stderr) -> None:
     """`aca up --mavlink`: an autopilot's vehicle on ``endpoint`` in place of the sim (the MAVLink edge), the
     rest of its pipeline live, until the edge has flown the scenario's duration in the autopilot's time.
 
     ``vehicle``: the equipped vehicle the autopilot flies (default: the scenario's only one); ``vehicle_type``
-    what the edge commands (``copter``: velocity setpoints, ``plane``: attitude targets). ``record``: the
+    what the edge commands (``copter``: velocity setpoints, ``plane``: attitude targets), ``firmware`` in whose
+    modes (``ardupilot``, ``px4``). ``record``: the
     edge records the namespace and its link to this MCAP file (:mod:`services.mavlink.recording`). LaunchError
     when a process fails for good, or the edge exits with an error.
     """
@@ -452,7 +454,8 @@ def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None,
     vehicle = vehicle or ids[0]
     try:  # what the edge will refuse, said before anything compiles or starts
         roles = mavlink_instances(scenario, vehicle)
-        EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=stale_after_s, vehicle_type=vehicle_type)
+        EdgeConfig.from_scenario(scenario, vehicle, stale_after_s=stale_after_s, vehicle_type=vehicle_type,
+                                 firmware=firmware)
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
     warm(scenario, log, prefix="aca up")
@@ -479,7 +482,8 @@ def up_mavlink(scenario_path: str, endpoint: str, *, vehicle: str | None = None,
             argv = aca("service", service, "--scenario", str(scenario_path), "--connect", connect,
                        "--listen", loopback_endpoint(), "--namespace", namespace, "--vehicle", v, "--realtime")
             if service == "mavlink":
-                argv += ["--endpoint", endpoint, "--stale-after", str(stale_after_s), "--vehicle-type", vehicle_type]
+                argv += ["--endpoint", endpoint, "--stale-after", str(stale_after_s), "--vehicle-type", vehicle_type,
+                         "--firmware", firmware]
                 if record:
                     argv += ["--record", str(record)]
             children.append(spawn(f"{service}-{v}", argv, log_dir))

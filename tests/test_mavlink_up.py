@@ -74,7 +74,7 @@ def free_udp_port() -> int:
 
 
 def fly_up(tmp_path: Path, duration_s: float, *up_options: str, scenario: str = COPTER_PAPER,
-           vehicle_type: str = "copter", speed: float = SPEED, **options):
+           vehicle_type: str = "copter", firmware: str = "ardupilot", speed: float = SPEED, **options):
     """`aca up --mavlink udpin:...` in a process of its own, the autopilot here; (flight, exit status, edge log).
 
     ``scenario``: the TOML, ``{duration}`` standing for ``duration_s``."""
@@ -82,12 +82,13 @@ def fly_up(tmp_path: Path, duration_s: float, *up_options: str, scenario: str = 
     path.write_text(scenario.replace("{duration}", str(duration_s)))
     port = free_udp_port()
     up = subprocess.Popen([sys.executable, "-m", "uav_aca.services.cli", "up", str(path), "--mavlink",
-                           f"udpin:127.0.0.1:{port}", "--vehicle-type", vehicle_type, "--out", str(tmp_path / "out"),
-                           *up_options])
+                           f"udpin:127.0.0.1:{port}", "--vehicle-type", vehicle_type, "--firmware", firmware,
+                           "--out", str(tmp_path / "out"), *up_options])
     conn = link.connect(f"udpout:127.0.0.1:{port}", link.AUTOPILOT)
     try:
         flight = autopilot.fly(conn, autopilot.config_from_scenario(load_scenario(path), speed=speed,
-                                                                     vehicle_type=vehicle_type, **options))
+                                                                     vehicle_type=vehicle_type, firmware=firmware,
+                                                                     **options))
         status = up.wait(timeout=60)
     finally:
         conn.close()

@@ -17,6 +17,15 @@ scenario's route, by the project's own route and guidance kernels (``route_row``
 in GUIDED, wings level on its heading; LOITER, a circle at the bank limit. Its HEARTBEAT says
 MAV_TYPE_FIXED_WING and ArduPlane's custom modes.
 
+``firmware = "px4"`` (a copter only) makes the copter a PX4-like one: its HEARTBEAT says MAV_AUTOPILOT_PX4
+and PX4's custom_mode (``(main << 16) | (sub << 24)``), it takes DO_SET_MODE with the main mode in param2
+and the sub mode in param3, OFFBOARD for GUIDED, AUTO.MISSION for AUTO, AUTO.LOITER for LOITER. As PX4, it
+takes velocity setpoints in any mode (they feed its offboard signal) and flies them in OFFBOARD only; it
+refuses OFFBOARD (COMMAND_ACK DENIED, its mode kept) when no setpoint came in the last
+:data:`OFFBOARD_READY_S`, and leaves OFFBOARD for AUTO.LOITER when none came for :data:`OFFBOARD_LOSS_S`
+(PX4's COM_OF_LOSS_T, default 1 s; its failsafe is COM_OBL_RC_ACT's, whose default, Position mode, needs
+the RC this autopilot does not have: it holds, AUTO.LOITER, as PX4's Hold failsafe does).
+
 It publishes what a real one does, at a real one's rates, on its own simulated clock (``speed`` times the
 wall clock): HEARTBEAT at 1 Hz with its custom mode, GLOBAL_POSITION_INT and ATTITUDE every physics step
 (20 Hz), and ADSB_VEHICLE of one intruder flying straight at 2 Hz (airborne position squitters come
@@ -47,6 +56,10 @@ from uav_aca.services.mavlink.codec import Frame, mavlink
 from uav_aca.services.sim.step import SimConfig
 
 GUIDED_TIMEOUT_S = 3.0
+OFFBOARD_READY_S = 0.5
+"""PX4-like: OFFBOARD is taken only with a setpoint this recent (PX4 wants them above 2 Hz)."""
+OFFBOARD_LOSS_S = 1.0
+"""PX4-like: OFFBOARD is left for AUTO.LOITER after this long without a setpoint (COM_OF_LOSS_T's default)."""
 BOOT_MS = 73_000
 """The autopilot's ``time_boot_ms`` at its mission's start: it booted a while before."""
 
@@ -81,6 +94,8 @@ class AutopilotConfig:
     """Every simulated second, garbage bytes and a HEARTBEAT and a position from a second system id."""
     vehicle_type: str = "copter"
     """``copter`` (:class:`Copter`) or ``plane`` (:class:`Plane`)."""
+    firmware: str = "ardupilot"
+    """``ardupilot`` or ``px4`` (a copter only): whose modes and mode rules it has."""
     guidance: AvoidanceConfig | None = None
     """A plane's: its route and the route and guidance kernels' parameters (the avoidance service's)."""
     model_params: tuple = ()
@@ -108,11 +123,11 @@ def config_from_scenario(scenario, vehicle: str | None = None, *, vehicle_type: 
 class Copter:
     """The copter's velocity loop (module docstring), its setpoints and its modes."""
 
-    modes = codec.COPTER_MODES
     setpoint_type = "SET_POSITION_TARGET_LOCAL_NED"
 
     def __init__(self, config: AutopilotConfig):
         self.config = config
+        self.modes = codec.modes_of(config.firmware, "copter")
         self.p, self.v = np.array(config.position, float), np.array(config.velocity, float)
         self.waypoint = np.array(config.waypoint, float)
         self.cruise = float(np.linalg.norm(self.v))
@@ -120,7 +135,7 @@ class Copter:
         self.max_roll_rad, self.max_pitch_rate_radps = 0.0, 0.0  # flies level
 
     def heartbeat(self, mode: str):
-        return codec.copter_heartbeat(mode)
+        return codec.px4_heartbeat(mode) if self.config.firmware == "px4" else codec.copter_heartbeat(mode)
 
     def setpoint(self, msg, t: float) -> bool:
         """Take a velocity-only setpoint; taken or not."""
@@ -156,6 +171,7 @@ class Plane:
     setpoint_type = "SET_ATTITUDE_TARGET"
 
     def __init__(self, config: AutopilotConfig):
+        codec.modes_of(config.firmware, "plane")  # ArduPlane's only
         self.config, g = config, config.guidance
         self.p, v = np.array(config.position, float), np.array(config.velocity, float)
         self.speed = float(np.linalg.norm(v))
@@ -237,7 +253,11 @@ class Flight:
     collisions: list = field(default_factory=list)
     statustexts: list = field(default_factory=list)
     setpoint_times_s: list = field(default_factory=list)
-    """Simulated time of every setpoint (velocity or attitude target) received in GUIDED."""
+    """Simulated time of every setpoint (velocity or attitude target) received in GUIDED (PX4: OFFBOARD)."""
+    setpoints_before_s: list = field(default_factory=list)
+    """PX4-like: simulated time of every setpoint received outside OFFBOARD (its offboard signal)."""
+    modes_refused: list = field(default_factory=list)
+    """(simulated time s, mode name) of every DO_SET_MODE refused (PX4-like: OFFBOARD without setpoints)."""
     setpoints_refused: int = 0
     """Setpoints of the right message the vehicle could not fly (another type mask, a NaN, ...)."""
     latencies_ms: list = field(default_factory=list)
@@ -257,11 +277,12 @@ def fly(conn, config: AutopilotConfig, *, wait_s: float = 120.0) -> Flight:
     """Fly ``config`` on the open pymavlink connection ``conn``; what it saw."""
     flight = Flight()
     craft = Plane(config) if config.vehicle_type == "plane" else Copter(config)
-    names = {number: name for name, number in craft.modes.items()}
     q, u = np.array(config.intruder_position, float), np.array(config.intruder_velocity, float)
     start, waypoint = craft.p.copy(), np.array(config.waypoint, float)
     leg = (waypoint - start) / np.linalg.norm(waypoint - start)
     mode = "auto"
+    px4 = config.firmware == "px4"
+    setpoint_t = -math.inf
     sent_wall: dict[int, float] = {}
     answered: set[int] = set()
     deadline = time.monotonic() + wait_s
@@ -283,17 +304,24 @@ def fly(conn, config: AutopilotConfig, *, wait_s: float = 120.0) -> Flight:
         for received, msg in inbox:
             kind = msg.get_type()
             if kind == craft.setpoint_type and mode == "guided":
-                flight.setpoints_refused += not craft.setpoint(msg, t)
+                taken = craft.setpoint(msg, t)
+                setpoint_t = t if taken else setpoint_t
+                flight.setpoints_refused += not taken
                 flight.setpoint_times_s.append(t)
                 if msg.time_boot_ms in sent_wall and msg.time_boot_ms not in answered:
                     answered.add(msg.time_boot_ms)
                     flight.latencies_ms.append((received - sent_wall[msg.time_boot_ms]) * 1e3)
+            elif kind == craft.setpoint_type and px4:  # PX4 takes them in any mode: its offboard signal
+                setpoint_t = t if craft.setpoint(msg, t) else setpoint_t
+                flight.setpoints_before_s.append(t)
             elif kind == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_DO_SET_MODE:
-                new = names.get(round(msg.param2))
-                ok = new is not None
+                new = codec.commanded_mode(msg, craft.modes, config.firmware)
+                ok = new is not None and not (px4 and new == "guided" and t - setpoint_t > OFFBOARD_READY_S)
                 if ok and new != mode:
                     mode = new
                     flight.modes.append((t, mode))
+                elif not ok:
+                    flight.modes_refused.append((t, new))
                 conn.mav.send(mavlink.MAVLink_command_ack_message(
                     mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED))
             elif kind == "COMMAND_LONG":
@@ -307,6 +335,9 @@ def fly(conn, config: AutopilotConfig, *, wait_s: float = 120.0) -> Flight:
                 flight.collisions.append((t, msg.id, msg.threat_level, msg.action))
             elif kind == "STATUSTEXT":
                 flight.statustexts.append((t, msg.text))
+        if px4 and mode == "guided" and t - setpoint_t > OFFBOARD_LOSS_S:  # PX4's offboard loss failsafe
+            mode = "loiter"
+            flight.modes.append((t, mode))
         flight.min_separation_m = min(flight.min_separation_m, float(np.linalg.norm(q - craft.p)))
         if config.silent_s is None or not config.silent_s[0] <= t < config.silent_s[1]:
             _send_state(conn, config, craft, q, u, t, boot_ms, mode, sent_wall)

@@ -24,6 +24,12 @@ COMMAND_LONG           DO_CHANGE_SPEED: param1 0 (airspeed),       the command's
                        param2 m/s, param3 -1 (throttle as is)
 COLLISION              time_to_minimum_delta s, altitude_ and      from the assessment and track
                        horizontal_minimum_delta m
+COMMAND_LONG           DO_SET_MODE: param1 CUSTOM_MODE_ENABLED;    :func:`set_mode`; ArduPilot:
+                       param2 the custom mode (ArduPilot) or PX4's  :data:`COPTER_MODES`,
+                       main mode, param3 PX4's sub mode             :data:`PLANE_MODES`; PX4:
+                                                                   :data:`PX4_COPTER_MODES`
+HEARTBEAT              custom_mode: ArduPilot's number; PX4's      :func:`mode_label`
+                       ``(main << 16) | (sub << 24)``
 =====================  ==========================================  ==============================
 
 Altitudes: the scenario origin's ``alt_m`` is a height above the WGS84 ellipsoid; GLOBAL_POSITION_INT's
@@ -42,16 +48,18 @@ from __future__ import annotations
 import math
 
 from msgspec import UNSET, Struct
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from uav_aca.schemas import Detection, Header, VehicleState
 from uav_aca.schemas.geodetic import Geodetic, enu_from_geodetic, geodetic_from_enu
 
 __all__ = [
-    "ADSB", "ATTITUDE_PITCH_RATE", "COPTER_MODES", "MODES", "PLANE_MODES", "VELOCITY_ONLY", "attitude_target",
+    "ADSB", "ATTITUDE_PITCH_RATE", "COPTER_MODES", "FIRMWARES", "MODES", "PLANE_MODES", "PX4_COPTER_MODES", "VELOCITY_ONLY", "attitude_target",
     "change_speed", "euler_from_quaternion", "plane_heartbeat", "quaternion_from_euler", "target_attitude",
     "Frame", "Rejected", "adsb_detection", "adsb_vehicle", "collision", "copter_heartbeat",
-    "global_position_int", "heartbeat", "icao_of", "mavlink", "own_state", "set_mode", "setpoint_velocity",
+    "commanded_mode", "global_position_int", "heartbeat", "icao_of", "mavlink", "mode_label", "mode_name", "modes_of",
+    "own_state", "px4_custom_mode", "px4_heartbeat", "px4_main_sub", "set_mode", "setpoint_velocity",
     "statustext", "threat_level", "track_id", "velocity_setpoint",
 ]
 
@@ -65,14 +73,72 @@ VELOCITY_ONLY = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TA
 
 COPTER_MODES = {"guided": 4, "auto": 3, "loiter": 5, "rtl": 6, "brake": 17}
 """ArduCopter custom modes (``mode_mapping_acm``): what MAV_CMD_DO_SET_MODE's param2 and HEARTBEAT's
-custom_mode carry. PX4 takes OFFBOARD as main mode 6 and the mission as main mode 4, sub mode 4 (AUTO.MISSION)
-in param2/param3 instead; the copter edge here speaks ArduCopter."""
+custom_mode carry."""
 
 PLANE_MODES = {"guided": 15, "auto": 10, "loiter": 12, "rtl": 11, "circle": 1}
 """ArduPlane custom modes (pymavlink's ``mode_mapping_apm``): GUIDED 15, AUTO 10, LOITER 12."""
 
-MODES = {"copter": COPTER_MODES, "plane": PLANE_MODES}
-"""The custom modes of each ``--vehicle-type``."""
+
+def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    """HEARTBEAT's custom_mode of a PX4 main and sub mode (``px4_custom_mode.h``: a union whose bytes 2 and
+    3 are the main and the sub mode, so ``(main << 16) | (sub << 24)``; pymavlink's ``interpret_px4_mode``
+    decodes it so)."""
+    return (main_mode << 16) | (sub_mode << 24)
+
+
+def px4_main_sub(custom_mode: int) -> tuple[int, int]:
+    """(main mode, sub mode) of a PX4 HEARTBEAT's custom_mode (:func:`px4_custom_mode`'s inverse; byte 0
+    and 1 are reserved, ignored)."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+PX4_COPTER_MODES = {
+    "guided": px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD),
+    "auto": px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION),
+    "loiter": px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER),
+    "rtl": px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL),
+    "position": px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_POSCTL),
+}
+"""PX4 multicopter modes as HEARTBEAT's custom_mode, by the edge's names (pymavlink's ``PX4_CUSTOM_*``
+constants: main OFFBOARD 6; AUTO 4 with sub MISSION 4, LOITER 3, RTL 5; POSCTL 3, the pilot's stick mode).
+``guided`` is OFFBOARD, ``auto`` AUTO.MISSION, ``loiter`` AUTO.LOITER."""
+
+FIRMWARES = {"ardupilot": {"copter": COPTER_MODES, "plane": PLANE_MODES}, "px4": {"copter": PX4_COPTER_MODES}}
+"""The custom modes of each ``--firmware`` and ``--vehicle-type`` the edge commands. PX4's fixed wing is
+not among them: its OFFBOARD takes attitude setpoints, but its modes and its handling of this edge's type
+mask are not implemented nor tried here."""
+
+MODES = FIRMWARES["ardupilot"]
+"""ArduPilot's custom modes of each ``--vehicle-type``."""
+
+
+def modes_of(firmware: str, vehicle_type: str) -> dict:
+    """The custom modes of ``firmware`` for ``vehicle_type`` (:data:`FIRMWARES`); ValueError, one line, for a
+    pair the edge does not command."""
+    if firmware not in FIRMWARES:
+        raise ValueError(f"firmware {firmware!r}: not one of {sorted(FIRMWARES)}")
+    if vehicle_type not in FIRMWARES[firmware]:
+        raise ValueError(f"vehicle type {vehicle_type!r} on {firmware}: the edge commands only "
+                         f"{', '.join(sorted(FIRMWARES[firmware]))} there")
+    return FIRMWARES[firmware][vehicle_type]
+
+
+def mode_label(custom_mode: int, modes: dict, firmware: str = "ardupilot") -> str:
+    """The name an operator knows a HEARTBEAT's custom_mode by: ArduPilot's mode name (the number when it is
+    none of ``modes``), PX4's ``OFFBOARD``, ``MISSION``, ``LOITER``, ``POSCTL``, ... (pymavlink's
+    ``interpret_px4_mode``, from the main and sub mode)."""
+    if firmware == "px4":
+        return mavutil.interpret_px4_mode(0, custom_mode)
+    return (mode_name(custom_mode, modes, firmware) or str(custom_mode)).upper()
+
+
+def mode_name(custom_mode: int, modes: dict, firmware: str = "ardupilot") -> str | None:
+    """The name in ``modes`` of a HEARTBEAT's custom_mode, or None (PX4's: by its main and sub mode, the
+    reserved low bytes ignored)."""
+    if firmware == "px4":
+        custom_mode = px4_custom_mode(*px4_main_sub(custom_mode))
+    return next((n for n, m in modes.items() if m == custom_mode), None)
+
 
 ATTITUDE_PITCH_RATE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                        | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
@@ -286,18 +352,24 @@ def heartbeat():
                                              0, 0, mavlink.MAV_STATE_ACTIVE, 3)
 
 
+def _autopilot_heartbeat(mav_type: int, autopilot: int, custom_mode: int):
+    return mavlink.MAVLink_heartbeat_message(mav_type, autopilot, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                             custom_mode, mavlink.MAV_STATE_ACTIVE, 3)
+
+
 def copter_heartbeat(mode: str):
     """An ArduCopter's HEARTBEAT in custom mode ``mode`` (:data:`COPTER_MODES`): the test autopilot's."""
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODES[mode],
-                                             mavlink.MAV_STATE_ACTIVE, 3)
+    return _autopilot_heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, COPTER_MODES[mode])
 
 
 def plane_heartbeat(mode: str):
     """An ArduPlane's HEARTBEAT (MAV_TYPE_FIXED_WING) in custom mode ``mode`` (:data:`PLANE_MODES`)."""
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PLANE_MODES[mode],
-                                             mavlink.MAV_STATE_ACTIVE, 3)
+    return _autopilot_heartbeat(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, PLANE_MODES[mode])
+
+
+def px4_heartbeat(mode: str):
+    """A PX4 multicopter's HEARTBEAT (MAV_AUTOPILOT_PX4) in ``mode`` (:data:`PX4_COPTER_MODES`, encoded)."""
+    return _autopilot_heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, PX4_COPTER_MODES[mode])
 
 
 def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE):
@@ -305,9 +377,22 @@ def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE):
     return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
 
 
-def set_mode(mode: str, target_system: int, target_component: int, modes: dict = COPTER_MODES):
-    """COMMAND_LONG MAV_CMD_DO_SET_MODE to a custom mode of ``modes`` (:data:`COPTER_MODES`,
-    :data:`PLANE_MODES`)."""
+def set_mode(mode: str, target_system: int, target_component: int, modes: dict = COPTER_MODES,
+             firmware: str = "ardupilot"):
+    """COMMAND_LONG MAV_CMD_DO_SET_MODE to ``modes[mode]`` (:data:`FIRMWARES`), base mode CUSTOM_MODE_ENABLED:
+    ArduPilot's custom mode in param2; PX4's main mode in param2 and sub mode in param3 (PX4's commander
+    takes it so, as pymavlink's ``set_mode_px4`` sends it)."""
+    main, sub = px4_main_sub(modes[mode]) if firmware == "px4" else (modes[mode], 0)
     return mavlink.MAVLink_command_long_message(
         target_system, target_component, mavlink.MAV_CMD_DO_SET_MODE, 0,
-        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes[mode], 0, 0, 0, 0, 0)
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0)
+
+
+def commanded_mode(cmd, modes: dict, firmware: str = "ardupilot") -> str | None:
+    """The name of ``modes`` a DO_SET_MODE (:func:`set_mode`) asks for, the autopilot's side; None for
+    another one (no CUSTOM_MODE_ENABLED, a mode not among ``modes``, a number that is not finite)."""
+    params = (cmd.param1, cmd.param2, cmd.param3)
+    if not all(map(math.isfinite, params)) or not round(cmd.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    custom = px4_custom_mode(round(cmd.param2), round(cmd.param3)) if firmware == "px4" else round(cmd.param2)
+    return next((n for n, m in modes.items() if m == custom), None)

@@ -14,9 +14,20 @@ shell's clock; MAV_CMD_DO_SET_MODE GUIDED on entering avoidance, AUTO once the r
 command's mode back to ``nominal``), each with a STATUSTEXT; COLLISION for every track at threat level 1
 or more, when its level changes and at least every ``collision_period_s``.
 
-Firmware: ArduCopter takes the velocity setpoint in GUIDED (custom mode 4) and flies its mission in AUTO
-(3); PX4 takes the same setpoint in OFFBOARD (main mode 6), which it leaves below 2 Hz of setpoints, and
-its mission in AUTO.MISSION. This edge commands ArduCopter's modes (``--vehicle-type copter``).
+Firmware (``--firmware``, :data:`codec.FIRMWARES`): ArduCopter takes the velocity setpoint in GUIDED
+(custom mode 4) and flies its mission in AUTO (3), LOITER 5. PX4 (``--firmware px4``, copter only) takes
+the same setpoint in OFFBOARD (main mode 6) and its mission in AUTO.MISSION (main 4, sub 4), AUTO.LOITER
+(4, 3) for the stale link; DO_SET_MODE carries the main mode in param2 and the sub mode in param3, and
+HEARTBEAT's custom_mode is decoded as PX4 encodes it (:func:`codec.mode_name`). PX4 refuses OFFBOARD
+unless setpoints already stream (more than 2 Hz; v1.14's guide: for over 1 s), so on PX4 the edge
+streams them from the first own state on: in the mission, every ``setpoint_period_s``, the vehicle's own
+velocity (PX4 flies no setpoint outside OFFBOARD: they only keep its offboard signal live); on entering
+avoidance, in this order, the command's setpoint, then DO_SET_MODE OFFBOARD, then the STATUSTEXT (on
+ArduPilot: DO_SET_MODE GUIDED, STATUSTEXT, setpoint, and no setpoint in the mission); in OFFBOARD one per
+command (20 Hz), and at least every ``setpoint_period_s`` (10 Hz) should the commands pause. A refused
+OFFBOARD is not asked for again (the edge reads no COMMAND_ACK): the vehicle flies its mission on. PX4's
+fixed wing takes attitude setpoints in OFFBOARD, but the edge does not command it: ``--firmware px4
+--vehicle-type plane`` is refused.
 
 ``--vehicle-type plane`` (ArduPlane: GUIDED 15, AUTO 10, LOITER 12) flies the guidance law's own commands
 instead: SET_ATTITUDE_TARGET (:data:`codec.ATTITUDE_PITCH_RATE`) with the bank command as the roll, the
@@ -95,23 +106,33 @@ class EdgeConfig:
     collision_period_ns: int = 1_000_000_000
     contingency_mode: str = "loiter"
     vehicle_type: str = "copter"
-    """``copter`` (velocity setpoints) or ``plane`` (attitude targets): :data:`codec.MODES`'s keys."""
+    """``copter`` (velocity setpoints) or ``plane`` (attitude targets): :data:`codec.FIRMWARES`' keys."""
+    firmware: str = "ardupilot"
+    """``ardupilot`` or ``px4`` (copter only): whose modes the edge commands and decodes."""
     tau_s: float = 1.0
     """The guidance law's manoeuvre delay constant: the plane's pitch target leads its path by ``q tau``."""
     speed_step_mps: float = 0.5
     """The plane's DO_CHANGE_SPEED is sent again once the speed command has moved this far."""
 
     def __post_init__(self) -> None:
-        if self.vehicle_type not in codec.MODES:
-            raise ValueError(f"vehicle type {self.vehicle_type!r}: not one of {sorted(codec.MODES)}")
+        codec.modes_of(self.firmware, self.vehicle_type)
 
     @property
     def modes(self) -> dict:
-        return codec.MODES[self.vehicle_type]
+        return codec.modes_of(self.firmware, self.vehicle_type)
+
+    def label(self, mode: str) -> str:
+        """The firmware's own name of one of the edge's modes (GUIDED, OFFBOARD, ...), for its STATUSTEXTs."""
+        return codec.mode_label(self.modes[mode], self.modes, self.firmware)
+
+    def set_mode(self, mode: str, target_system: int):
+        """DO_SET_MODE to ``mode`` the way the firmware takes it."""
+        return codec.set_mode(mode, target_system, AUTOPILOT, self.modes, self.firmware)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str, *, stale_after_s: float = 2.0,
-                      geoid_undulation_m: float = 0.0, vehicle_type: str = "copter") -> "EdgeConfig":
+                      geoid_undulation_m: float = 0.0, vehicle_type: str = "copter",
+                      firmware: str = "ardupilot") -> "EdgeConfig":
         """The scenario's origin places the frame; its ADS-B sensor's noise figures (or the defaults) are the
         detections'; the edge ends at the scenario's duration in the autopilot's time."""
         if not isinstance(scenario.origin, Geodetic):
@@ -122,7 +143,7 @@ class EdgeConfig:
                    dt_ns=dt_ns, end_ns=round(scenario.duration_s / scenario.dt_s) * dt_ns,
                    position_std_m=sensor.position_std_m, velocity_std_mps=sensor.velocity_std_mps,
                    stale_after_ns=round(stale_after_s * 1e9), vehicle_type=vehicle_type,
-                   tau_s=scenario.limits.tau_s)
+                   firmware=firmware, tau_s=scenario.limits.tau_s)
 
 
 @dataclass(frozen=True)
@@ -196,22 +217,24 @@ def receive(state: EdgeState, msg, config: EdgeConfig, now_ns: int) -> Step:
         if kind == "ATTITUDE" and math.isfinite(msg.roll):
             return replace(state, roll_rad=msg.roll), [], []
         if kind == "HEARTBEAT":
-            return _autopilot_mode(state, msg.custom_mode, config.modes)
+            return _autopilot_mode(state, msg.custom_mode, config)
     except Rejected as exc:
         return _ignored(state, str(exc)), [], []
     return state, [], []
 
 
-def _autopilot_mode(state: EdgeState, custom_mode: int, modes: dict) -> Step:
-    """Who flies: once the autopilot has said GUIDED, any other mode while the edge avoids is the pilot's
-    (or a failsafe's) choice, never overruled; the edge stands by until the vehicle is back in AUTO."""
-    if state.mode == "guided" and custom_mode == modes["guided"]:
+def _autopilot_mode(state: EdgeState, custom_mode: int, config: EdgeConfig) -> Step:
+    """Who flies: once the autopilot has said GUIDED (PX4: OFFBOARD), any other mode while the edge avoids is
+    the pilot's (or a failsafe's) choice, never overruled; the edge stands by until the vehicle is back in
+    AUTO (PX4: AUTO.MISSION)."""
+    mode = codec.mode_name(custom_mode, config.modes, config.firmware)
+    if state.mode == "guided" and mode == "guided":
         return replace(state, guided_seen=True), [], []
     if state.mode == "guided" and state.guided_seen:
-        name = next((n for n, m in modes.items() if m == custom_mode), str(custom_mode)).upper()
+        name = codec.mode_label(custom_mode, config.modes, config.firmware)
         return (replace(state, mode="overridden", velocity=None, attitude=None, speed_mps=None, guided_seen=False), [],
                 [codec.statustext(f"DAA: {name} taken over, standing by", mavlink.MAV_SEVERITY_WARNING)])
-    if state.mode == "overridden" and custom_mode == modes["auto"]:
+    if state.mode == "overridden" and mode == "auto":
         return replace(state, mode="mission"), [], []
     return state, [], []
 
@@ -232,7 +255,7 @@ def _own_state(state: EdgeState, gpi, config: EdgeConfig, now_ns: int) -> Step:
     mav = []
     if state.mode == "contingency":
         mav = [codec.statustext("DAA: MAVLink back, handing over to the mission"),
-               codec.set_mode("auto", state.system, AUTOPILOT, config.modes)]
+               config.set_mode("auto", state.system)]
     state = replace(state, boot0_ms=boot0, tick=tick, seq=state.seq + 1, own=own, traffic={},
                     time_boot_ms=gpi.time_boot_ms, seen_ns=now_ns,
                     mode="mission" if state.mode == "contingency" else state.mode)
@@ -245,26 +268,29 @@ def command(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig) -> tupl
             or not all(map(math.isfinite, (*cmd.velocity, cmd.roll_cmd_rad, cmd.pitch_rate_cmd_radps,
                                            cmd.speed_cmd_mps)))):
         return state, []
-    modes = config.modes
     target = (state.system, AUTOPILOT)
-    mav = []
+    entering = []
     # A contingency command (the stack's own inputs stale) is flown where the stack has the vehicle; in the
     # mission the autopilot's mission is the fallback.
     if cmd.mode in AVOIDING or (cmd.mode == "contingency" and state.mode == "guided"):
         if state.mode == "mission":
             threat = cmd.threat_track_id if isinstance(cmd.threat_track_id, str) else "traffic"
-            mav += [codec.set_mode("guided", *target, modes), codec.statustext(f"DAA: avoiding {threat}, GUIDED")]
+            entering = [config.set_mode("guided", state.system),
+                        codec.statustext(f"DAA: avoiding {threat}, {config.label('guided')}")]
         # The setpoint answers the own state the command answers: its autopilot time (to the tick).
         boot_ms = state.boot0_ms + cmd.header.stamp_ns // 1_000_000
         if config.vehicle_type == "plane":
             state, setpoint = _plane_setpoint(state, cmd, config, boot_ms)
-            return replace(state, mode="guided"), mav + setpoint
-        mav.append(codec.velocity_setpoint(cmd.velocity, boot_ms, *target))
-        return replace(state, mode="guided", velocity=list(cmd.velocity)), mav
+        else:
+            setpoint = [codec.velocity_setpoint(cmd.velocity, boot_ms, *target)]
+            state = replace(state, velocity=list(cmd.velocity))
+        # PX4 refuses OFFBOARD unless setpoints already stream: the setpoint goes before the mode switch.
+        mav = setpoint + entering if config.firmware == "px4" else entering + setpoint
+        return replace(state, mode="guided"), mav
     if cmd.mode == "nominal" and state.mode == "guided":
-        mav += [codec.set_mode("auto", *target, modes), codec.statustext("DAA: route rejoined, AUTO")]
+        mav = [config.set_mode("auto", state.system), codec.statustext(f"DAA: route rejoined, {config.label('auto')}")]
         return replace(state, mode="mission", velocity=None, attitude=None, speed_mps=None, guided_seen=False), mav
-    return state, mav
+    return state, []
 
 
 def _plane_setpoint(state: EdgeState, cmd: AvoidanceCommand, config: EdgeConfig,
@@ -311,15 +337,19 @@ def timer(state: EdgeState, config: EdgeConfig, now_ns: int) -> tuple[EdgeState,
         return state, mav
     target = (state.system, AUTOPILOT)
     if state.seen_ns is not None and now_ns - state.seen_ns > config.stale_after_ns and state.mode != "contingency":
-        mav += [codec.set_mode(config.contingency_mode, *target, config.modes),
-                codec.statustext(f"DAA: MAVLink stale, {config.contingency_mode.upper()}",
+        mav += [config.set_mode(config.contingency_mode, state.system),
+                codec.statustext(f"DAA: MAVLink stale, {config.label(config.contingency_mode)}",
                                  mavlink.MAV_SEVERITY_WARNING)]
         return replace(state, mode="contingency", velocity=None, attitude=None, speed_mps=None, guided_seen=False), mav
-    if state.mode == "guided" and now_ns - state.setpoint_ns >= config.setpoint_period_ns:
+    # PX4's offboard signal kept live in the mission too: the vehicle's own velocity, which it ignores there.
+    streaming = state.mode == "guided" or (config.firmware == "px4" and state.mode == "mission"
+                                           and state.own is not None)
+    if streaming and now_ns - state.setpoint_ns >= config.setpoint_period_ns:
         if state.attitude is not None:
             mav.append(codec.attitude_target(*state.attitude, state.time_boot_ms, *target))
         else:
-            mav.append(codec.velocity_setpoint(state.velocity, state.time_boot_ms, *target))
+            velocity = state.velocity if state.mode == "guided" else state.own.velocity
+            mav.append(codec.velocity_setpoint(velocity, state.time_boot_ms, *target))
         state = replace(state, setpoint_ns=now_ns)
     return state, mav
 

@@ -190,8 +190,12 @@ def test_paper_encounter_on_a_px4_copter_offboard_then_auto_mission(tmp_path):
 
     from uav_aca.services.runtime.serve import percentile
 
+    from uav_aca.services.mavlink.replay import replay_link
+
     started = time.monotonic()
-    flight, status, log = fly_up(tmp_path, 40.0, firmware="px4")
+    record = tmp_path / "px4.mcap"
+    flight, status, log = fly_up(tmp_path, 40.0, "--record", str(record), firmware="px4")
+    print(f"PX4 modes {flight.modes}, refused {flight.modes_refused}, texts {flight.statustexts}")
     assert flight.heard_companion and status == 0
     # Resolved (unequipped 31.6 m), OFFBOARD taken at the first request, AUTO.MISSION once rejoined.
     assert flight.min_separation_m > 150.0
@@ -201,7 +205,7 @@ def test_paper_encounter_on_a_px4_copter_offboard_then_auto_mission(tmp_path):
     assert flight.cross_track_end_m < 15.0
     # The offboard signal streamed before OFFBOARD was asked for, and never starved in it.
     entered, left = flight.modes[0][0], flight.modes[1][0]
-    before = [t for t in flight.setpoints_before_s if t < entered]
+    before = [t for t in flight.setpoints_outside_s if t < entered]
     assert before and entered - max(before) <= autopilot.OFFBOARD_READY_S
     times = [t for t in flight.setpoint_times_s if entered <= t < left]
     rate = len(times) / (left - entered)
@@ -209,7 +213,10 @@ def test_paper_encounter_on_a_px4_copter_offboard_then_auto_mission(tmp_path):
     p50, p99 = percentile(flight.latencies_ms, 0.5), percentile(flight.latencies_ms, 0.99)
     print(f"PX4: min separation {flight.min_separation_m:.1f} m; OFFBOARD {entered:.2f}-{left:.2f} s; setpoints "
           f"{rate:.1f} Hz in OFFBOARD (largest gap {max(gaps):.2f} s), {len(before)} before it "
-          f"({len(flight.setpoints_before_s)} outside it); GLOBAL_POSITION_INT -> setpoint {p50:.1f} ms p50, "
+          f"({len(flight.setpoints_outside_s)} outside it); GLOBAL_POSITION_INT -> setpoint {p50:.1f} ms p50, "
           f"{p99:.1f} ms p99 ({len(flight.latencies_ms)}); test {time.monotonic() - started:.1f} s")
     assert rate >= 5.0 and max(gaps) < autopilot.OFFBOARD_LOSS_S / 2
     assert p99 < 500.0
+    # Recorded with its firmware, and replayed through the core frame for frame.
+    result = replay_link(record)
+    assert result.identical, result.first_difference

@@ -254,7 +254,7 @@ class Flight:
     statustexts: list = field(default_factory=list)
     setpoint_times_s: list = field(default_factory=list)
     """Simulated time of every setpoint (velocity or attitude target) received in GUIDED (PX4: OFFBOARD)."""
-    setpoints_before_s: list = field(default_factory=list)
+    setpoints_outside_s: list = field(default_factory=list)
     """PX4-like: simulated time of every setpoint received outside OFFBOARD (its offboard signal)."""
     modes_refused: list = field(default_factory=list)
     """(simulated time s, mode name) of every DO_SET_MODE refused (PX4-like: OFFBOARD without setpoints)."""
@@ -313,7 +313,7 @@ def fly(conn, config: AutopilotConfig, *, wait_s: float = 120.0) -> Flight:
                     flight.latencies_ms.append((received - sent_wall[msg.time_boot_ms]) * 1e3)
             elif kind == craft.setpoint_type and px4:  # PX4 takes them in any mode: its offboard signal
                 setpoint_t = t if craft.setpoint(msg, t) else setpoint_t
-                flight.setpoints_before_s.append(t)
+                flight.setpoints_outside_s.append(t)
             elif kind == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_DO_SET_MODE:
                 new = codec.commanded_mode(msg, craft.modes, config.firmware)
                 ok = new is not None and not (px4 and new == "guided" and t - setpoint_t > OFFBOARD_READY_S)

@@ -19,6 +19,8 @@ from test_mavlink_edge import CONFIG, FRAME, command, from_, gpi
 from test_mavlink_up import free_udp_port
 
 PX4 = dataclasses.replace(CONFIG, firmware="px4")
+S_50 = 50_000_000
+"""One tick."""
 SCENARIOS = Path(__file__).resolve().parent.parent / "deploy" / "scenarios"
 
 
@@ -92,9 +94,6 @@ def test_px4_setpoint_goes_before_offboard_and_the_mission_streams_the_own_veloc
     state, mav = edge.command(state, command(S_50, "nominal"), PX4)
     assert [(m.param2, m.param3) for m in mav if m.get_type() == "COMMAND_LONG"] == [(4, 4)]
     assert mav[-1].text == "DAA: route rejoined, MISSION" and state.mode == "mission"
-
-
-S_50 = 50_000_000
 
 
 def test_px4_heartbeat_decoded_for_the_pilots_last_word_and_the_stale_link_loiters():

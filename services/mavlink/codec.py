@@ -25,11 +25,11 @@ COMMAND_LONG           DO_CHANGE_SPEED: param1 0 (airspeed),       the command's
 COLLISION              time_to_minimum_delta s, altitude_ and      from the assessment and track
                        horizontal_minimum_delta m
 COMMAND_LONG           DO_SET_MODE: param1 CUSTOM_MODE_ENABLED;    :func:`set_mode`; ArduPilot:
-                       param2 the custom mode (ArduPilot) or PX4's  :data:`COPTER_MODES`,
-                       main mode, param3 PX4's sub mode             :data:`PLANE_MODES`; PX4:
+                       param2 ArduPilot's custom mode, or PX4's    :data:`COPTER_MODES`,
+                       main mode and param3 its sub mode           :data:`PLANE_MODES`; PX4:
                                                                    :data:`PX4_COPTER_MODES`
-HEARTBEAT              custom_mode: ArduPilot's number; PX4's      :func:`mode_label`
-                       ``(main << 16) | (sub << 24)``
+HEARTBEAT              custom_mode: ArduPilot's number; PX4's      :func:`mode_name`,
+                       ``(main << 16) | (sub << 24)``              :func:`mode_label`
 =====================  ==========================================  ==============================
 
 Altitudes: the scenario origin's ``alt_m`` is a height above the WGS84 ellipsoid; GLOBAL_POSITION_INT's
@@ -55,11 +55,12 @@ from uav_aca.schemas import Detection, Header, VehicleState
 from uav_aca.schemas.geodetic import Geodetic, enu_from_geodetic, geodetic_from_enu
 
 __all__ = [
-    "ADSB", "ATTITUDE_PITCH_RATE", "COPTER_MODES", "FIRMWARES", "MODES", "PLANE_MODES", "PX4_COPTER_MODES", "VELOCITY_ONLY", "attitude_target",
+    "ADSB", "ATTITUDE_PITCH_RATE", "COPTER_MODES", "FIRMWARES", "MODES", "PLANE_MODES", "PX4_COPTER_MODES",
+    "VELOCITY_ONLY", "attitude_target",
     "change_speed", "euler_from_quaternion", "plane_heartbeat", "quaternion_from_euler", "target_attitude",
     "Frame", "Rejected", "adsb_detection", "adsb_vehicle", "collision", "copter_heartbeat",
-    "commanded_mode", "global_position_int", "heartbeat", "icao_of", "mavlink", "mode_label", "mode_name", "modes_of",
-    "own_state", "px4_custom_mode", "px4_heartbeat", "px4_main_sub", "set_mode", "setpoint_velocity",
+    "commanded_mode", "global_position_int", "heartbeat", "icao_of", "mavlink", "mode_label", "mode_name",
+    "modes_of", "own_state", "px4_custom_mode", "px4_heartbeat", "px4_main_sub", "set_mode", "setpoint_velocity",
     "statustext", "threat_level", "track_id", "velocity_setpoint",
 ]
 

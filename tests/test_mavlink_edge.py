@@ -165,8 +165,11 @@ def test_up_mavlink_refuses_a_scenario_it_cannot_fly_before_starting_anything():
 def test_the_pilot_taking_over_is_never_overruled():
     state, _, _ = run(EdgeState(), heartbeat(), gpi(5000))
     state, _ = edge.command(state, command(0, "avoid"), CONFIG)
-    state, _, mav = run(state, heartbeat())  # still AUTO: the mode command is on its way
-    assert state.mode == "guided" and mav == []
+    # Still AUTO: the request is on its way, or lost, or refused: asked again at each HEARTBEAT until taken.
+    for _ in range(2):
+        state, _, mav = run(state, heartbeat())
+        assert state.mode == "guided" and [(m.get_type(), m.command, m.param2) for m in mav] == [
+            ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MODE, codec.COPTER_MODES["guided"])]
     state, _, _ = run(state, from_(codec.copter_heartbeat("guided")))
     state, _, mav = run(state, from_(codec.copter_heartbeat("loiter")))  # the pilot's switch
     assert state.mode == "overridden" and [m.text for m in mav] == ["DAA: LOITER taken over, standing by"]

@@ -99,8 +99,9 @@ def test_px4_setpoint_goes_before_offboard_and_the_mission_streams_the_own_veloc
 def test_px4_heartbeat_decoded_for_the_pilots_last_word_and_the_stale_link_loiters():
     state, _ = px4_run(EdgeState(), from_(codec.px4_heartbeat("auto")), gpi(5000))
     state, _ = edge.command(state, command(0, "avoid"), PX4)
-    state, mav = px4_run(state, from_(codec.px4_heartbeat("auto")))  # the switch is on its way
-    assert state.mode == "guided" and not state.guided_seen and mav == []
+    state, mav = px4_run(state, from_(codec.px4_heartbeat("auto")))  # on its way, lost or refused: asked again
+    assert state.mode == "guided" and not state.guided_seen
+    assert [(m.get_type(), m.param2, m.param3) for m in mav] == [("COMMAND_LONG", 6, 0)]  # OFFBOARD, the PX4 way
     # OFFBOARD as PX4 says it, with its reserved low bytes set: seen.
     state, _ = px4_run(state, from_(codec._autopilot_heartbeat(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, codec.PX4_COPTER_MODES["guided"] | 0x00FF)))

@@ -147,7 +147,9 @@ def test_link_lost_mid_avoidance_contingency_then_back_recorded_and_replayed(tmp
     # out and every bus message it published made again, byte for byte (the stale link's timer calls too).
     channels = {c["topic"]: c["messages"] for c in inspect(record)["channels"]}
     assert channels["mavlink/in/GLOBAL_POSITION_INT"] >= 14.0 / 0.05 - 5.0 / 0.05
-    assert channels["mavlink/out/COMMAND_LONG"] == 4 and channels["aca/uav2/truth/state"] > 100
+    # The run's 4 mode requests, and at most 2 more: a GUIDED that the HEARTBEAT already on its way did not show
+    # yet is asked again.
+    assert 4 <= channels["mavlink/out/COMMAND_LONG"] <= 6 and channels["aca/uav2/truth/state"] > 100
     assert channels["mavlink/out/SET_POSITION_TARGET_LOCAL_NED"] == len(flight.setpoint_times_s)
     with open(record, "rb") as f:  # every message of the real run valid against its channel's schema
         reader = make_reader(f)

@@ -226,10 +226,14 @@ def receive(state: EdgeState, msg, config: EdgeConfig, now_ns: int) -> Step:
 def _autopilot_mode(state: EdgeState, custom_mode: int, config: EdgeConfig) -> Step:
     """Who flies: once the autopilot has said GUIDED (PX4: OFFBOARD), any other mode while the edge avoids is
     the pilot's (or a failsafe's) choice, never overruled; the edge stands by until the vehicle is back in
-    AUTO (PX4: AUTO.MISSION)."""
+    AUTO (PX4: AUTO.MISSION). Until it has said so, the request was lost or refused (PX4 refuses OFFBOARD
+    without a setpoint stream): the edge asks again at each HEARTBEAT (1 Hz), for a vehicle still flying its
+    mission while the stack avoids is the one outcome the edge must not leave as it is."""
     mode = codec.mode_name(custom_mode, config.modes, config.firmware)
     if state.mode == "guided" and mode == "guided":
         return replace(state, guided_seen=True), [], []
+    if state.mode == "guided" and not state.guided_seen:
+        return state, [], [config.set_mode("guided", state.system)]
     if state.mode == "guided" and state.guided_seen:
         name = codec.mode_label(custom_mode, config.modes, config.firmware)
         return (replace(state, mode="overridden", velocity=None, attitude=None, speed_mps=None, guided_seen=False), [],

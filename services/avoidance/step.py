@@ -13,10 +13,8 @@ route tracking, and back to the route):
   look-ahead; fly the minimum-deviation tangent velocity (eq. 25 with the
   exact speed limits).
 - ``emergency``: inside a reserve sphere closer than its held floor
-  (``core_m``), or no velocity clears the cones: the flyable escape
-  (``kernels.escape``), the turn, climb or descent the vehicle can fly that
-  keeps the largest predicted margin from every track, until outside, then
-  tangent again. Inside a reserve but at least ``core_m``
+  (``core_m``); fly straight away from the intruder at full speed until
+  outside, then tangent again. Inside a reserve but at least ``core_m``
   from its track (inside by the track's uncertainty only) the reserve is
   *held*: the velocity nearest the route's that does not close on it.
   A threat whose track is deleted while avoiding is flown on as a *ghost*
@@ -153,8 +151,6 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     plus :data:`HOLD_MARGIN_M`."""
     ghost_s: float = 10.0
     """How long a threat whose track was deleted while avoiding is flown on as a ghost (0: not)."""
-    flight_path_max_rad: float = math.radians(20.0)
-    """The path-angle limit the flyable escape climbs or descends at."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -187,7 +183,6 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             contingency_hold_s=gd.contingency_hold_s,
             contingency_fallback=gd.contingency_fallback,
             trigger=gd.trigger,
-            flight_path_max_rad=math.radians(lim.flight_path_max_deg),
             cooperative_ids=[v.id for v in scenario.vehicles if v.cooperative and v.id != vehicle]
             if spec.cooperative else [],
             coordinates=spec.coordinates,
@@ -236,7 +231,6 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             rejoin_cross_track_m=self.rejoin_cross_track_m, side_hold_rad=self.side_hold_rad,
             stale_after_s=self.stale_after_s, contingency_hold_s=self.contingency_hold_s,
             fallback=FALLBACKS.index(self.contingency_fallback), core_m=self.core_m, ghost_s=self.ghost_s,
-            flight_path_max_rad=self.flight_path_max_rad,
         )
 
 

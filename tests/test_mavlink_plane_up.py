@@ -6,11 +6,10 @@ import re
 from pathlib import Path
 
 import pytest
-from test_mavlink_up import fly_up
+from test_mavlink_up import companion_heartbeat_hz, fly_up, link_figures
 
 from uav_aca.services.inspect import inspect
 from uav_aca.services.mavlink.replay import replay_link
-from uav_aca.services.runtime.serve import percentile
 
 # The paper encounter as it is (40 m/s head-on, 30 m to the side, 10 m above, S = 150 m: unequipped closest
 # approach 31.6 m at 50 s), its intruder heard over ADS-B, for 100 s: in the sim the avoidance runs from 0.1 s
@@ -42,19 +41,15 @@ def test_paper_encounter_flown_by_a_plane_over_mavlink_with_garbage_and_a_second
     assert speeds and all(20.0 <= p2 <= 60.0 for _, p2 in speeds)
     assert flight.cross_track_end_m < 15.0
     guided_from, guided_to = flight.modes[0][0], flight.modes[1][0]
-    times = [t for t in flight.setpoint_times_s if guided_from <= t < guided_to]
-    rate = len(times) / (guided_to - guided_from)
-    gaps = [b - a for a, b in zip(times, times[1:])]
-    p50, p99 = percentile(flight.latencies_ms, 0.5), percentile(flight.latencies_ms, 0.99)
-    beats = flight.companion_heartbeats_wall_s
-    heartbeat_hz = (len(beats) - 1) / (beats[-1] - beats[0])
+    rate, gap, p50, p99 = link_figures(flight, guided_from, guided_to)
+    heartbeat_hz = companion_heartbeat_hz(flight)
     print(f"min separation {flight.min_separation_m:.1f} m; GUIDED {guided_from:.2f}-{guided_to:.2f} s; attitude "
-          f"targets {rate:.1f} Hz, largest gap {max(gaps):.2f} s; GLOBAL_POSITION_INT -> SET_ATTITUDE_TARGET "
+          f"targets {rate:.1f} Hz, largest gap {gap:.2f} s; GLOBAL_POSITION_INT -> SET_ATTITUDE_TARGET "
           f"{p50:.1f} ms p50, {p99:.1f} ms p99 (wall, {len(flight.latencies_ms)} targets); COLLISION "
           f"{len(flight.collisions)}; DO_CHANGE_SPEED {len(speeds)}; bank {flight.max_roll_rad:.3f} rad, "
           f"path rate {flight.max_pitch_rate_radps:.4f} rad/s; cross-track at the end "
           f"{flight.cross_track_end_m:.1f} m; companion HEARTBEAT {heartbeat_hz:.2f} Hz (wall)")
-    assert rate >= 5.0 and max(gaps) < 0.5
+    assert rate >= 5.0 and gap < 0.5
     assert 0.8 < heartbeat_hz < 1.2
     assert p99 < 500.0
     assert flight.setpoints_refused == 0

@@ -186,9 +186,7 @@ def test_px4_autopilot_refuses_offboard_without_setpoints_and_leaves_it_when_the
 
 @pytest.mark.timeout(120)
 def test_paper_encounter_on_a_px4_copter_offboard_then_auto_mission(tmp_path):
-    from test_mavlink_up import fly_up
-
-    from uav_aca.services.runtime.serve import percentile
+    from test_mavlink_up import fly_up, link_figures
 
     from uav_aca.services.mavlink.replay import replay_link
 
@@ -207,15 +205,12 @@ def test_paper_encounter_on_a_px4_copter_offboard_then_auto_mission(tmp_path):
     entered, left = flight.modes[0][0], flight.modes[1][0]
     before = [t for t in flight.setpoints_outside_s if t < entered]
     assert before and entered - max(before) <= autopilot.OFFBOARD_READY_S
-    times = [t for t in flight.setpoint_times_s if entered <= t < left]
-    rate = len(times) / (left - entered)
-    gaps = [b - a for a, b in zip(times, times[1:])]
-    p50, p99 = percentile(flight.latencies_ms, 0.5), percentile(flight.latencies_ms, 0.99)
+    rate, gap, p50, p99 = link_figures(flight, entered, left)
     print(f"PX4: min separation {flight.min_separation_m:.1f} m; OFFBOARD {entered:.2f}-{left:.2f} s; setpoints "
-          f"{rate:.1f} Hz in OFFBOARD (largest gap {max(gaps):.2f} s), {len(before)} before it "
+          f"{rate:.1f} Hz in OFFBOARD (largest gap {gap:.2f} s), {len(before)} before it "
           f"({len(flight.setpoints_outside_s)} outside it); GLOBAL_POSITION_INT -> setpoint {p50:.1f} ms p50, "
           f"{p99:.1f} ms p99 ({len(flight.latencies_ms)}); test {time.monotonic() - started:.1f} s")
-    assert rate >= 5.0 and max(gaps) < autopilot.OFFBOARD_LOSS_S / 2
+    assert rate >= 5.0 and gap < autopilot.OFFBOARD_LOSS_S / 2
     assert p99 < 500.0
     # Recorded with its firmware, and replayed through the core frame for frame.
     result = replay_link(record)

@@ -98,6 +98,20 @@ def fly_up(tmp_path: Path, duration_s: float, *up_options: str, scenario: str = 
     return flight, status, (tmp_path / "out" / "logs" / "mavlink-uav2.log").read_text()
 
 
+def link_figures(flight, entered_s: float, left_s: float):
+    """The setpoints between two mode changes (autopilot time): (rate Hz, largest gap s), and the latency
+    MAVLink in -> setpoint out, (p50, p99) ms of wall time."""
+    times = [t for t in flight.setpoint_times_s if entered_s <= t < left_s]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    return (len(times) / (left_s - entered_s), max(gaps),
+            percentile(flight.latencies_ms, 0.5), percentile(flight.latencies_ms, 0.99))
+
+
+def companion_heartbeat_hz(flight) -> float:
+    beats = flight.companion_heartbeats_wall_s
+    return (len(beats) - 1) / (beats[-1] - beats[0])
+
+
 @pytest.mark.timeout(240)
 def test_paper_encounter_over_mavlink_resolved_with_garbage_and_a_second_system(tmp_path):
     flight, status, log = fly_up(tmp_path, 40.0, noise=True)
@@ -112,17 +126,13 @@ def test_paper_encounter_over_mavlink_resolved_with_garbage_and_a_second_system(
     assert max(c[2] for c in flight.collisions) == 2  # MAV_COLLISION_THREAT_LEVEL_HIGH
     # The setpoints: one per own state in GUIDED (20 Hz of autopilot time), never a gap PX4 would drop.
     guided_from, guided_to = flight.modes[0][0], flight.modes[1][0]
-    times = [t for t in flight.setpoint_times_s if guided_from <= t < guided_to]
-    rate = len(times) / (guided_to - guided_from)
-    gaps = [b - a for a, b in zip(times, times[1:])]
-    p50, p99 = percentile(flight.latencies_ms, 0.5), percentile(flight.latencies_ms, 0.99)
-    beats = flight.companion_heartbeats_wall_s
-    heartbeat_hz = (len(beats) - 1) / (beats[-1] - beats[0])
+    rate, gap, p50, p99 = link_figures(flight, guided_from, guided_to)
+    heartbeat_hz = companion_heartbeat_hz(flight)
     print(f"min separation {flight.min_separation_m:.1f} m; GUIDED {guided_from:.2f}-{guided_to:.2f} s; setpoints "
-          f"{rate:.1f} Hz, largest gap {max(gaps):.2f} s; GLOBAL_POSITION_INT -> setpoint {p50:.1f} ms p50, "
+          f"{rate:.1f} Hz, largest gap {gap:.2f} s; GLOBAL_POSITION_INT -> setpoint {p50:.1f} ms p50, "
           f"{p99:.1f} ms p99 (wall, {len(flight.latencies_ms)} setpoints); COLLISION {len(flight.collisions)}; "
           f"companion HEARTBEAT {heartbeat_hz:.2f} Hz (wall)")
-    assert rate >= 5.0 and max(gaps) < 0.5
+    assert rate >= 5.0 and gap < 0.5
     assert 0.8 < heartbeat_hz < 1.2
     assert p99 < 500.0
     # Garbage and the second system were ignored and counted, never flown.

@@ -179,7 +179,9 @@ class Detection(Struct, frozen=True, kw_only=True):
 
     Polar sensors (radar) fill ``range_m``/``azimuth_rad``/``elevation_rad``
     measured from the observer's position (azimuth clockwise from north,
-    elevation above the local horizontal: ENU-referenced, not body-relative).
+    elevation above the local horizontal: ENU-referenced, not body-relative),
+    and a pulse-Doppler radar ``range_rate_mps`` (radial velocity relative to
+    the observer's ``observer_velocity``).
     Cartesian sensors (ADS-B, perfect) fill ``position``/``velocity`` in the
     absolute scenario ENU frame. Only ADS-B and the perfect sensor know the
     intruder's identity (``target_id``); the tracker must associate radar.
@@ -202,6 +204,10 @@ class Detection(Struct, frozen=True, kw_only=True):
     angle_std_rad: float | UnsetType = UNSET
     position_std_m: float | UnsetType = UNSET
     velocity_std_mps: float | UnsetType = UNSET
+    range_rate_mps: Annotated[
+        float, Meta(description="Doppler range rate (radar), m/s, opening positive.")
+    ] | UnsetType = UNSET
+    range_rate_std_mps: float | UnsetType = UNSET
 
 
 class Detections(Struct, frozen=True, kw_only=True):

@@ -467,7 +467,10 @@ class Radar(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="
     ``p_detect`` and measured with independent Gaussian errors. Each scan adds
     a Poisson number (mean ``false_alarms_per_scan``) of false alarms
     uniformly distributed in the volume of the field of view out to
-    ``max_range_m``.
+    ``max_range_m``. With ``range_rate_std_mps`` set it is a pulse-Doppler
+    radar: each detection also carries its range rate (the radial velocity,
+    ``r̂ · (v_target - v_own)``, opening positive) with that Gaussian error, a
+    false alarm a range rate uniform in +-250 m/s.
 
     Scan timing, exactly, in integer nanoseconds: with ``P = round(period_s *
     1e9)`` and the tick step ``dt_ns``, the tick stamped ``t`` scans iff a
@@ -502,6 +505,9 @@ class Radar(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="
         float, Meta(ge=0, le=MAX_FALSE_ALARMS_PER_SCAN, description="Mean (Poisson) number of false alarms per scan.")
     ] = 0.05
     period_s: Annotated[float, Meta(gt=0, description="Scan period, s.")] = 0.1
+    range_rate_std_mps: Annotated[
+        float, Meta(ge=0, description="Doppler range-rate noise sigma, m/s; absent: no range rate is measured.")
+    ] | None = None
 
 
 class Adsb(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="adsb", tag_field="kind"):

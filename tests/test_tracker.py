@@ -459,14 +459,16 @@ def test_predict_equals_predict_many_and_prune_drops_diverged_rows():
 def test_parameter_block_checks_and_caches():
     config = est.EstimationConfig(vehicle="own", confirm_m=2)
     prm = est.estimation_params(config)
-    assert est.estimation_params(config) is prm and prm.shape == (1, 9)
+    assert est.estimation_params(config) is prm and prm.shape == (1, 10)
+    assert prm[0, tk.GATE_4DOF] == 13.277
     assert prm[0, tk.CONFIRM_M] == 2.0 and prm[0, tk.INIT_VELOCITY_VAR] == 100.0**2
     good = dict(accel_psd=1.0, gate_3dof=11.3, gate_6dof=16.8, confirm_m=3, confirm_n=5, delete_tentative_misses=3,
                 delete_coasting_misses=10, max_position_std=1000.0, init_velocity_std=100.0)
     assert np.array_equal(tk.tracker_params(**good), est.estimation_params(est.EstimationConfig(
         vehicle="x", gate_chi2_3dof=11.3, gate_chi2_6dof=16.8)))
     for bad in (dict(confirm_m=6), dict(confirm_n=63, confirm_m=3), dict(gate_3dof=0.0), dict(accel_psd=-1.0),
-                dict(max_position_std=math.nan), dict(delete_coasting_misses=0), dict(confirm_m=2.5)):
+                dict(max_position_std=math.nan), dict(delete_coasting_misses=0), dict(confirm_m=2.5),
+                dict(gate_4dof=0.0)):
         with pytest.raises(ValueError):
             tk.tracker_params(**{**good, **bad})
 

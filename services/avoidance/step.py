@@ -83,7 +83,7 @@ from uav_aca.services.avoidance import coordination
 from uav_aca.services.kernels.decision import (
     AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_GHOST, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_GHOST,
     I_GHOST_LIVE, I_MODE, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT,
-    avoid_params, avoid_tick,
+    avoid_params, avoid_tick, line_of_sight_sigma,
 )
 from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
 from uav_aca.services.kernels.resolution import reserve_radius_row
@@ -151,6 +151,10 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     plus :data:`HOLD_MARGIN_M`."""
     ghost_s: float = 10.0
     """How long a threat whose track was deleted while avoiding is flown on as a ghost (0: not)."""
+    passed_sigmas: float = 3.0
+    """The passed reserve: inside a reserve closer than ``core_m``, it is held all the same while the route's
+    velocity opens from the track faster than this many of the track's velocity sigmas along the line of
+    sight (inf: never)."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -200,6 +204,8 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ValueError("stale_after_s must be > 0 and contingency_hold_s >= 0")
         if not self.cooperative_lean > 1.0:
             raise ValueError(f"cooperative_lean must be > 1 (a margin against noise), got {self.cooperative_lean!r}")
+        if not self.passed_sigmas >= 0.0:
+            raise ValueError(f"passed_sigmas must be >= 0 (inf: no passed reserve), got {self.passed_sigmas!r}")
         if not self.coordination_max_age_s > 0.0:
             raise ValueError(f"coordination_max_age_s must be > 0, got {self.coordination_max_age_s!r}")
         zero = np.zeros((1, 3))
@@ -231,6 +237,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             rejoin_cross_track_m=self.rejoin_cross_track_m, side_hold_rad=self.side_hold_rad,
             stale_after_s=self.stale_after_s, contingency_hold_s=self.contingency_hold_s,
             fallback=FALLBACKS.index(self.contingency_fallback), core_m=self.core_m, ghost_s=self.ghost_s,
+            passed_sigmas=self.passed_sigmas,
         )
 
 
@@ -313,8 +320,11 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
         p_tr = np.array([t.position for t, _ in threats], dtype=np.float64)
         v_tr = np.array([t.velocity for t, _ in threats], dtype=np.float64)
         reserves = np.array([r for _, r in threats], dtype=np.float64)
+        los_sigma = np.array([line_of_sight_sigma(pv[0], np.concatenate((p_tr[r], v_tr[r])),
+                                                  np.array(t.covariance, dtype=np.float64).reshape(6, 6))
+                              for r, (t, _) in enumerate(threats)])
     else:
-        p_tr, v_tr, reserves = _NO_TRACKS, _NO_TRACKS, _NO_RESERVES
+        p_tr, v_tr, reserves, los_sigma = _NO_TRACKS, _NO_TRACKS, _NO_RESERVES, _NO_RESERVES
     hint_row = next((row for row, (t, _) in enumerate(threats) if t.track_id == state.threat), -1)
     # The kernel's state, in its F_* and I_* order.
     state_f = np.array([state.roll_cmd_rad, *(state.leg_start or _UNSET3), state.clear_s, *(state.side or _ZERO3),
@@ -333,7 +343,7 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
                                              config.coordination_max_age_s, config.cooperative_ids)
     avoid_tick(stamp, own_stamp, data_stamp, tracks.header.stamp_ns, pv[0], pv[1], p_tr, v_tr, reserves, k,
                hint_row, config.waypoints, len(config.route), config.kernel_params, state_f, state_i, out, lean,
-               sense)
+               sense, los_sigma)
 
     o, f, i = out.tolist(), state_f.tolist(), state_i.tolist()
     mode = int(o[O_MODE])

@@ -109,9 +109,10 @@ class EstimationConfig(msgspec.Struct, frozen=True, kw_only=True):
     * ``accel_psd_m2ps3`` = 1.0 — white-acceleration spectral density q of
       the CV model: the velocity variance grows by q per second (1 m/s per
       √s), the order of a gently manoeuvring aircraft.
-    * ``gate_chi2_3dof`` = 11.345, ``gate_chi2_6dof`` = 16.812 — the 99 %
-      chi-square quantiles gating anonymous detections with 3 (radar,
-      position) or 6 (position + velocity) components.
+    * ``gate_chi2_3dof`` = 11.345, ``gate_chi2_4dof`` = 13.277,
+      ``gate_chi2_6dof`` = 16.812 — the 99 % chi-square quantiles gating
+      anonymous detections with 3 (radar, position), 4 (pulse-Doppler radar:
+      with the range rate) or 6 (position + velocity) components.
     * ``confirm_m`` = 3 of ``confirm_n`` = 5 scans to confirm a track.
     * ``delete_tentative_misses`` = 3, ``delete_coasting_misses`` = 10 —
       consecutive missed scans that delete a tentative / coasting track.
@@ -128,7 +129,7 @@ class EstimationConfig(msgspec.Struct, frozen=True, kw_only=True):
     * Noise floors for sensors that report no or zero noise (a zero R makes
       S singular when P collapses): ``position_std_floor_m`` = 0.01,
       ``velocity_std_floor_mps`` = 0.001, ``range_std_floor_m`` = 0.01,
-      ``angle_std_floor_rad`` = 1e-6. A reported std below its floor is
+      ``angle_std_floor_rad`` = 1e-6, ``range_rate_std_floor_mps`` = 0.01. A reported std below its floor is
       raised to it; an absent one is the floor.
     """
 
@@ -136,6 +137,7 @@ class EstimationConfig(msgspec.Struct, frozen=True, kw_only=True):
     accel_psd_m2ps3: float = 1.0
     gate_chi2_3dof: float = 11.345
     gate_chi2_6dof: float = 16.812
+    gate_chi2_4dof: float = 13.277
     confirm_m: int = 3
     confirm_n: int = 5
     delete_tentative_misses: int = 3
@@ -146,11 +148,12 @@ class EstimationConfig(msgspec.Struct, frozen=True, kw_only=True):
     velocity_std_floor_mps: float = 0.001
     range_std_floor_m: float = 0.01
     angle_std_floor_rad: float = 1e-6
+    range_rate_std_floor_mps: float = 0.01
 
     def __post_init__(self) -> None:
-        positive = ("gate_chi2_3dof", "gate_chi2_6dof", "max_position_std_m", "init_velocity_std_mps",
-                    "position_std_floor_m", "velocity_std_floor_mps", "range_std_floor_m",
-                    "angle_std_floor_rad")
+        positive = ("gate_chi2_3dof", "gate_chi2_4dof", "gate_chi2_6dof", "max_position_std_m",
+                    "init_velocity_std_mps", "position_std_floor_m", "velocity_std_floor_mps", "range_std_floor_m",
+                    "angle_std_floor_rad", "range_rate_std_floor_mps")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -237,11 +240,16 @@ def _std(value: Any, floor: float) -> float | None:
 
 _Measurement = tuple[str | None, bool, list[float], list[float]]
 """A validated detection: ``(target_id, polar, z, r)``, ``r`` the diagonal of R
-(the sensors report independent components), ``z`` 3 or 6 components."""
+(the sensors report independent components), ``z`` 3, 4 (a range rate too) or 6 components."""
 
 
-def _measurement(det: Detection, observer_ok: bool, config: EstimationConfig) -> _Measurement | None:
-    """The detection as a measurement, or None if it is invalid."""
+def _measurement(det: Detection, observer_ok: bool, config: EstimationConfig,
+                 moving: bool = False) -> _Measurement | None:
+    """The detection as a measurement, or None if it is invalid.
+
+    A radar's range rate is used when the observer's velocity is known (``moving``), else left out (the
+    rest of the detection is still good); a range rate that is not finite, or a bad std, rejects it.
+    """
     target = det.target_id if isinstance(det.target_id, str) and det.target_id else None
     if det.target_id is not UNSET and target is None:
         return None
@@ -253,7 +261,13 @@ def _measurement(det: Detection, observer_ok: bool, config: EstimationConfig) ->
         sa = _std(det.angle_std_rad, config.angle_std_floor_rad)
         if sr is None or sa is None:
             return None
-        return target, True, [r, az, el], [sr * sr, sa * sa, sa * sa]
+        rate = det.range_rate_mps
+        if rate is UNSET or not moving:
+            return target, True, [r, az, el], [sr * sr, sa * sa, sa * sa]
+        sv = _std(det.range_rate_std_mps, config.range_rate_std_floor_mps)
+        if not _finite(rate) or sv is None:
+            return None
+        return target, True, [r, az, el, rate], [sr * sr, sa * sa, sa * sa, sv * sv]
     p = _vector(det.position)
     sp = _std(det.position_std_m, config.position_std_floor_m)
     if p is None or sp is None:
@@ -275,6 +289,17 @@ def _is_scan(detections: Detections) -> bool:
 def _observer(detections: Detections) -> np.ndarray | None:
     o = _vector(getattr(detections, "observer_position", UNSET))
     return None if o is None else np.array(o, dtype=np.float64)
+
+
+def _observer_motion(detections: Detections, observer: np.ndarray | None) -> np.ndarray:
+    """The tracker's ``observer`` (6,): the position (zeros without one) and the velocity (zeros without one)."""
+    v = _vector(getattr(detections, "observer_velocity", UNSET))
+    out = np.zeros(6)
+    if observer is not None:
+        out[:3] = observer
+    if v is not None:
+        out[3:] = v
+    return out
 
 
 def _nearest_tracks(tracks: list[TrackRecord], limit: int, observer: np.ndarray | None,
@@ -312,7 +337,7 @@ def estimation_params(config: EstimationConfig) -> np.ndarray:
         confirm_m=config.confirm_m, confirm_n=config.confirm_n,
         delete_tentative_misses=config.delete_tentative_misses,
         delete_coasting_misses=config.delete_coasting_misses, max_position_std=config.max_position_std_m,
-        init_velocity_std=config.init_velocity_std_mps)
+        init_velocity_std=config.init_velocity_std_mps, gate_4dof=config.gate_chi2_4dof)
 
 
 _KEY_LIMIT = 2**62
@@ -370,9 +395,10 @@ def step(state: EstimationState, detections: Detections,
     measurements: list[_Measurement] = []
     observer = _observer(detections)
     held_tracks = _nearest_tracks(state.tracks, MAX_HELD_TRACKS, observer, published_first=True)
+    moving = _vector(getattr(detections, "observer_velocity", UNSET)) is not None
     if scan:
         for det in detections.detections:
-            m = _measurement(det, observer is not None, config)
+            m = _measurement(det, observer is not None, config, moving)
             if m is None:
                 rejected += 1
             else:
@@ -408,7 +434,7 @@ def step(state: EstimationState, detections: Detections,
         # size = n + d rows: the kernel's capacity check cannot fail here.
         n, next_id, refused = tracker.tracker_scan(
             X, P, key, identified, status, history, age, hits, misses, n, next_id, Z, R, dim, polar, target,
-            np.zeros(3) if observer is None else observer, prm)
+            _observer_motion(detections, observer), prm)
         rejected += refused
     elif n:
         n = tracker.tracker_prune(X, P, key, identified, status, history, age, hits, misses, n, prm)

@@ -147,14 +147,14 @@ AVOID_PARAMS = (
     "tau_s", "roll_max_rad", "roll_rate_max_radps", "pitch_rate_max_radps", "heading_deadband_rad",
     "path_deadband_rad", "heading_hold_speed_mps", "route_lookahead_m", "waypoint_acceptance_m", "min_leg_m",
     "exit_margin", "hold_s", "rejoin_cross_track_m", "side_hold_rad", "stale_after_s", "contingency_hold_s",
-    "fallback", "core_m", "ghost_s",
+    "fallback", "core_m", "ghost_s", "passed_sigmas",
 )
 """The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code; ``core_m`` the held floor, the
 reserve's core ``S + a t_r^2 / 2 + extra`` plus a margin, 0: no held reserve; ``ghost_s`` how long a deleted
-threat's ghost is kept, 0: none)."""
+threat's ghost is kept, 0: none; ``passed_sigmas`` k of the *passed* reserve, inf: none)."""
 (P_CRUISE, P_LOOKAHEAD, P_DT, P_V_MIN, P_V_MAX, P_TAU, P_ROLL_MAX, P_ROLL_RATE, P_Q_MAX, P_HEADING_DB,
  P_PATH_DB, P_HOLD_SPEED, P_ROUTE_LOOKAHEAD, P_ACCEPTANCE, P_MIN_LEG, P_EXIT_MARGIN, P_HOLD, P_REJOIN,
- P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST) = range(len(AVOID_PARAMS))
+ P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED) = range(len(AVOID_PARAMS))
 
 HELD = 1.0 - 1e-9
 """A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""
@@ -250,11 +250,12 @@ def _conflict_free(px, py, pz, cx, cy, cz, p_tr, v_tr, reserve, n, horizon):
 
 @njit(cache=True)
 def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used, lean,
-             sense):
+             sense, los_sigma):
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
     ``used`` (n,) gets the reserves used (hysteresis included; a held one, the UAV inside it at least
-    ``core_m`` from the track, shrunk to just inside the current distance). A row of
+    ``core_m`` from the track, or passed, ``v_d`` opening from the track by ``passed_sigmas`` of its
+    ``los_sigma``, shrunk to just inside the current distance). A row of
     ``lean`` above 0 is a cooperative UAV: its side of passage is the
     implicit rule's (:mod:`.cooperative`), or its row of ``sense`` where the two differ
     (:func:`.cooperative.heeded_side`), not the remembered side. Selections
@@ -264,7 +265,7 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     horizon, v_min, v_max, side_tol = prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_SIDE_HOLD]
     inflate = mode == AVOID or mode == EMERGENCY
     grow = 1.0 + prm[P_EXIT_MARGIN]
-    core = prm[P_CORE]
+    core, passed = prm[P_CORE], prm[P_PASSED]
     em_k, em_d, em_x, em_y, em_z = -1, 0.0, 0.0, 0.0, 0.0
     ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = -1, 0.0, MODE_NONE, 0.0, 0.0, 0.0
     he_k, he_d = -1, 0.0
@@ -280,7 +281,9 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
                 limit = distance
             if limit > res:
                 res = limit
-        if 0.0 < core <= distance < res:  # inside by the track's uncertainty only: held, no closing velocity
+        if distance < res and ((0.0 < core <= distance)  # inside by the track's uncertainty only: held
+                               or _passed(rx, ry, rz, distance, vdx - vix, vdy - viy, vdz - viz,
+                                          passed * los_sigma[k])):
             res = distance * HELD
             if he_k < 0 or distance < he_d:
                 he_k, he_d = k, distance
@@ -316,6 +319,35 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
 
 
 @njit(cache=True)
+def _passed(rx, ry, rz, distance, ux, uy, uz, margin):
+    """``v_d`` opens from the track (relative velocity ``u = v_d - v_i``, offset ``r`` to the track) faster than
+    ``margin`` m/s: ``-r̂ · u > margin`` (NaN margin: never). Under constant velocities an opening range
+    opens for good, so the velocity that does not close on the held sphere keeps the UAV leaving."""
+    return distance > 0.0 and -(rx * ux + ry * uy + rz * uz) / distance > margin
+
+
+@njit(cache=True)
+def line_of_sight_sigma(p_own, x, P):
+    """The std of a track's velocity along the line of sight from ``p_own`` (3,): ``sqrt(r̂ᵀ P_vv r̂)``, m/s.
+
+    ``x`` (6,), ``P`` (6, 6) the track's state and covariance; inf at the own position or for a variance
+    that is NaN or negative. What a passed
+    reserve trusts: a pulse-Doppler radar's range rate makes it a fraction of a m/s at the first scan,
+    positions alone tens of m/s for the first seconds.
+    """
+    rx, ry, rz = x[0] - p_own[0], x[1] - p_own[1], x[2] - p_own[2]
+    r = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if not r > 0.0:
+        return INF
+    u = (rx / r, ry / r, rz / r)
+    var = 0.0
+    for i in range(3):
+        for j in range(3):
+            var += u[i] * P[3 + i, 3 + j] * u[j]
+    return math.sqrt(var) if var >= 0.0 else INF  # (NaN or negative: a covariance not to trust)
+
+
+@njit(cache=True)
 def _at(p_tr, v_tr, n, lag_s):
     """The first ``n`` track positions ``lag_s`` later on their velocities (constant velocity): the tracks
     at the own state's time when they are older (live data arriving late); a plain copy at zero lag."""
@@ -328,12 +360,14 @@ def _at(p_tr, v_tr, n, lag_s):
 
 @njit(cache=True)
 def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_own, p_tr, v_tr, reserve, n,
-               hint_row, waypoints, n_wp, prm, state_f, state_i, out, lean=None, sense=None):
+               hint_row, waypoints, n_wp, prm, state_f, state_i, out, lean=None, sense=None, los_sigma=None):
     """One avoidance tick; arguments, state and outputs as in the module docstring."""
     if lean is None:
         lean = np.zeros(n)
     if sense is None:
         sense = np.zeros((n, 3))
+    if los_sigma is None:
+        los_sigma = np.full(n, INF)
     px, py, pz = p_own[0], p_own[1], p_own[2]
     vx, vy, vz = v_own[0], v_own[1], v_own[2]
     mode = state_i[I_MODE]
@@ -379,21 +413,21 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
             if not ghost:
                 state_i[I_GHOST] = -1
         m = n
-        p_r, v_r, res_r, lean_r, sense_r = p_at, v_tr, reserve, lean, sense
+        p_r, v_r, res_r, lean_r, sense_r, sig_r = p_at, v_tr, reserve, lean, sense, los_sigma
         if ghost:  # the last estimate flown straight on, its reserve held, resolved like any track
             m = n + 1
             p_r, v_r, res_r = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
-            lean_r, sense_r = np.zeros(m), np.zeros((m, 3))
+            lean_r, sense_r, sig_r = np.zeros(m), np.zeros((m, 3)), np.full(m, INF)
             for k in range(n):
                 for j in range(3):
                     p_r[k, j], v_r[k, j], sense_r[k, j] = p_at[k, j], v_tr[k, j], sense[k, j]
-                res_r[k], lean_r[k] = reserve[k], lean[k]
+                res_r[k], lean_r[k], sig_r[k] = reserve[k], lean[k], los_sigma[k]
             for j in range(3):
                 v_r[n, j] = state_f[F_GHOST + 3 + j]
                 p_r[n, j] = state_f[F_GHOST + j] + age * v_r[n, j]
             res_r[n] = state_f[F_GHOST + 6]
         res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_r, v_r, res_r, m, hint_row,
-                                                mode, prm, state_f, np.empty(m), lean_r, sense_r)
+                                                mode, prm, state_f, np.empty(m), lean_r, sense_r, sig_r)
         record = chosen if chosen < n else -1
         if record < 0 and avoiding and chosen < 0:
             record = hint_row

@@ -344,8 +344,11 @@ def predict(x, P, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
 # Measurement models
 # --------------------------------------------------------------------------
 @njit(cache=True)
-def _polar_model(x, o, z_hat, H):
-    """``z_hat`` (3,) and ``H`` (rows 0-2) of :func:`polar_measurement` into the given arrays, unchecked."""
+def _polar_model(x, o, m, z_hat, H):
+    """``z_hat`` (m,) and ``H`` (rows 0..m-1) of :func:`polar_measurement` into the given arrays, unchecked.
+
+    m = 3 (range, azimuth, elevation from ``o[:3]``) or 4 (and the range rate, relative to ``o[3:6]``).
+    """
     e, n, u = x[0] - o[0], x[1] - o[1], x[2] - o[2]
     rho = math.hypot(e, n)
     r = math.sqrt(rho * rho + u * u)
@@ -363,6 +366,14 @@ def _polar_model(x, o, z_hat, H):
     k = 1.0 / (r_c * r_c * rho_c)
     H[2, 0], H[2, 1], H[2, 2] = -e * u * k, -n * u * k, rho * rho * k
     z_hat[0], z_hat[1], z_hat[2] = r, az, el
+    if m == 4:
+        de, dn, du = x[3] - o[3], x[4] - o[4], x[5] - o[5]
+        rate = (e * de + n * dn + u * du) / r_c
+        for j in range(STATE_DIM):
+            H[3, j] = 0.0
+        H[3, 0], H[3, 1], H[3, 2] = (de - rate * e / r_c) / r_c, (dn - rate * n / r_c) / r_c, (du - rate * u / r_c) / r_c
+        H[3, 3], H[3, 4], H[3, 5] = e / r_c, n / r_c, u / r_c
+        z_hat[3] = rate
 
 
 @njit(cache=True)
@@ -374,8 +385,11 @@ def _cartesian_model(x, m, z_hat, H):
             H[i, j] = 1.0 if i == j else 0.0
 
 
-def polar_measurement(x, observer_pos) -> tuple[np.ndarray, np.ndarray]:
+def polar_measurement(x, observer_pos, observer_vel=None) -> tuple[np.ndarray, np.ndarray]:
     """``z_hat = (range, azimuth, elevation)`` of ``x``'s position from ``observer_pos``, and H (3, 6).
+
+    With ``observer_vel`` also the range rate ``ṙ = (p − o) · (v − v_o) / r`` (a pulse-Doppler radar's
+    radial velocity): ``z_hat`` (4,), H (4, 6) with ``∂ṙ/∂p = ((v − v_o) − ṙ r̂) / r`` and ``∂ṙ/∂v = r̂``.
 
     With ``(e, n, u) = p − o``, ``ρ = hypot(e, n)``, ``r = |p − o|``:
     ``az = atan2(e, n)`` in (−π, π], ``el = atan2(u, ρ)``, and the analytic
@@ -393,8 +407,14 @@ def polar_measurement(x, observer_pos) -> tuple[np.ndarray, np.ndarray]:
     o = np.ascontiguousarray(observer_pos, dtype=np.float64)
     if o.shape != (3,):
         raise ValueError(f"observer_pos: expected shape (3,), got {o.shape}")
-    z_hat, H = np.empty(3), np.empty((3, STATE_DIM))
-    _polar_model(x, o, z_hat, H)
+    m = 3
+    if observer_vel is not None:
+        ov = np.ascontiguousarray(observer_vel, dtype=np.float64)
+        if ov.shape != (3,):
+            raise ValueError(f"observer_vel: expected shape (3,), got {ov.shape}")
+        o, m = np.concatenate((o, ov)), 4
+    z_hat, H = np.empty(m), np.empty((m, STATE_DIM))
+    _polar_model(x, o, m, z_hat, H)
     return z_hat, H
 
 
@@ -609,7 +629,7 @@ def gate_model(x, P, m, observer, polar, ws):
     """
     mats, vecs, _ = ws
     if polar:
-        _polar_model(x, observer, vecs[_Z_HAT], mats[_H])
+        _polar_model(x, observer, m, vecs[_Z_HAT], mats[_H])
     else:
         _cartesian_model(x, m, vecs[_Z_HAT], mats[_H])
     _project(P, mats[_H], m, ws)
@@ -737,7 +757,32 @@ def polar_init(z, R, observer, velocity_var, x_out, P_out):
             # zeroed output: a -0.0 sum comes out +0.0.
             P_out[i, j] = 0.0 + JRJ[i, j]
     _velocity_block(P_out, velocity_var)
+    if z.shape[0] == 4:
+        _range_rate_velocity(z[3], R[3, 3], p, observer, velocity_var, x_out, P_out)
     _symmetrise(P_out, STATE_DIM)
+
+
+@njit(cache=True)
+def _range_rate_velocity(rate, rate_var, p, observer, velocity_var, x_out, P_out):
+    """The velocity prior ``N(0, velocity_var I)`` conditioned on one range rate, into ``x_out[3:]``, ``P_out[3:, 3:]``.
+
+    The measured line of sight ``r̂ = (p − o) / |p − o|`` taken as exact: ``y = ṙ + r̂ · v_o = r̂ · v + ε``,
+    ``ε ~ N(0, rate_var)``, so with ``c = velocity_var / (velocity_var + rate_var)``: ``v = c y r̂`` and
+    ``P_vv = velocity_var (I − c r̂ r̂ᵀ)`` (a scalar Kalman update of the prior; no position-velocity
+    correlation is started). The radial velocity is known at once, the cross-range one not.
+    """
+    e, n, u = p[0] - observer[0], p[1] - observer[1], p[2] - observer[2]
+    r = math.sqrt(e * e + n * n + u * u)
+    total = velocity_var + rate_var
+    if r <= 0.0 or total <= 0.0:
+        return
+    los = (e / r, n / r, u / r)
+    c = velocity_var / total
+    y = rate + los[0] * observer[3] + los[1] * observer[4] + los[2] * observer[5]
+    for i in range(3):
+        x_out[3 + i] = c * y * los[i]
+        for j in range(3):
+            P_out[3 + i, 3 + j] = velocity_var * ((1.0 if i == j else 0.0) - c * los[i] * los[j])
 
 
 @njit(cache=True)
@@ -758,13 +803,17 @@ def init_from_polar(z, R, observer_pos, velocity_std: float) -> tuple[np.ndarray
 
     Position from :func:`polar_to_cartesian`, its covariance ``J R Jᵀ`` (the
     first-order transform through the Jacobian J of the polar→cartesian map);
-    velocity zero with ``velocity_std`` (m/s) on each axis, uncorrelated.
+    velocity zero with ``velocity_std`` (m/s) on each axis, uncorrelated. With a range rate,
+    ``z = (r, az, el, ṙ)``, R (4, 4) and ``observer_pos`` the observer's position and velocity (6,), that
+    prior is conditioned on ``ṙ`` (:func:`_range_rate_velocity`).
     """
     z = np.ascontiguousarray(z, dtype=np.float64)
     o = np.ascontiguousarray(observer_pos, dtype=np.float64)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    if z.shape != (3,) or o.shape != (3,) or R.shape != (3, 3):
-        raise ValueError(f"expected z (3,), observer_pos (3,), R (3, 3); got {z.shape}, {o.shape}, {R.shape}")
+    m = z.shape[0] if z.ndim == 1 else 0
+    if m not in (3, 4) or o.shape != (3 if m == 3 else 6,) or R.shape != (m, m):
+        raise ValueError(f"expected z (3,), observer_pos (3,), R (3, 3) or z (4,), observer_pos (6,), R (4, 4); "
+                         f"got {z.shape}, {o.shape}, {R.shape}")
     x, P = np.empty(STATE_DIM), np.empty((STATE_DIM, STATE_DIM))
     polar_init(z, R, o, float(velocity_std) ** 2, x, P)
     return x, P

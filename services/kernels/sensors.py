@@ -50,7 +50,9 @@ __all__ = [
     "polar_from_relative",
     "polar_row",
     "radar_apply",
+    "radar_doppler_draws",
     "radar_draws",
+    "radar_range_rates",
     "radar_params",
     "radar_scan",
     "relative_from_polar",
@@ -187,8 +189,12 @@ class RadarDraws(NamedTuple):
     false_alarms: np.ndarray
 
 
-RADAR_DETECT, RADAR_NOISE, RADAR_FALSE_COUNT, RADAR_FALSE = range(4)
-"""The radar's Philox streams: detection uniforms, measurement normals, false-alarm count, placement."""
+RADAR_DETECT, RADAR_NOISE, RADAR_FALSE_COUNT, RADAR_FALSE, RADAR_DOPPLER, RADAR_FALSE_DOPPLER = range(6)
+"""The radar's Philox streams: detection uniforms, measurement normals, false-alarm count, placement, range-rate
+normals, false alarms' range-rate uniforms (the last two are new streams: a radar without Doppler draws exactly
+what it drew before they existed)."""
+FALSE_ALARM_RANGE_RATE_MPS = 250.0
+"""A false alarm's range rate is uniform in +-this, m/s (beyond any closure of a 120 m/s intruder and the UAV)."""
 ADSB_POSITION, ADSB_VELOCITY = range(2)
 """ADS-B's Philox streams: position and velocity normals."""
 
@@ -285,6 +291,49 @@ def radar_apply(own_pos, heading, targets, detect_u, noise, false_alarms, prm,
         out_el[:d] = out_el[:d][order]
         out_target[:d] = out_target[:d][order]
     return d
+
+
+@njit(cache=True)
+def radar_doppler_draws(key0, key1, tick, vehicle, n_targets, n_false):
+    """A scan's range-rate draws: ``(N,)`` standard normals (target k's error) and ``(F,)`` false-alarm range rates.
+
+    From their own streams at the scan's address, so they change none of the scan's other draws; ``n_false``
+    is the scan's false-alarm count (``len`` of :class:`RadarDraws` ``false_alarms``).
+    """
+    noise = np.empty(n_targets)
+    normals(key0, key1, tick, vehicle, RADAR_DOPPLER, noise)
+    fa = np.empty(n_false)
+    uniforms(key0, key1, tick, vehicle, RADAR_FALSE_DOPPLER, fa)
+    for j in range(n_false):
+        fa[j] = FALSE_ALARM_RANGE_RATE_MPS * (2.0 * fa[j] - 1.0)
+    return noise, fa
+
+
+@njit(cache=True)
+def radar_range_rates(own_pos, own_vel, targets, target_vel, out_target, count, noise, false_rates, std_mps,
+                      out_rate):
+    """The Doppler range rate of each of a scan's ``count`` detections (:func:`radar_apply`'s order) into ``out_rate``.
+
+    A detection of target ``k`` (``out_target`` >= 0) measures ``r̂ · (v_k - v_o) + std_mps * noise[k]``,
+    ``r̂`` the true line of sight (m/s, positive opening), 0 for a target at the observer; the j-th false alarm
+    in that order takes ``false_rates[j]`` (the false alarms are drawn alike, so which takes which is immaterial).
+    A pulse-Doppler radar measures the radial velocity directly, to a fraction of a m/s, where differencing
+    ranges 15 m apart over a few scans gives tens of m/s.
+    """
+    j = 0
+    for c in range(count):
+        k = out_target[c]
+        if k < 0:
+            out_rate[c] = false_rates[j]
+            j += 1
+            continue
+        rx, ry, rz = targets[k, 0] - own_pos[0], targets[k, 1] - own_pos[1], targets[k, 2] - own_pos[2]
+        r = math.sqrt(rx * rx + ry * ry + rz * rz)
+        rate = 0.0
+        if r > 0.0:
+            rate = (rx * (target_vel[k, 0] - own_vel[0]) + ry * (target_vel[k, 1] - own_vel[1])
+                    + rz * (target_vel[k, 2] - own_vel[2])) / r
+        out_rate[c] = rate + std_mps * noise[k]
 
 
 class RadarScan(NamedTuple):

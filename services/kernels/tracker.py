@@ -51,11 +51,13 @@ step on the same messages (the order is the step's)::
   the scan's *valid* detections in the order perception lists them (the
   service drops invalid ones first). ``Z[i, :dim[i]]`` is the measurement:
   ``dim`` 3 for a radar's ``(range, azimuth, elevation)`` (``polar`` true)
-  or a position, 6 for position and velocity; ``R[i, :dim[i]]`` its
+  or a position, 4 for a pulse-Doppler radar's ``(range, azimuth, elevation,
+  range rate)`` (``polar`` true), 6 for position and velocity; ``R[i, :dim[i]]`` its
   variances, each the reported std raised to the config's floor, squared
   (``std * std``). ``target`` is the key of an identified detection,
-  :data:`NO_TARGET` (-1) for an anonymous one. ``observer (3,)`` is the
-  radar's position at the scan (unused by cartesian detections).
+  :data:`NO_TARGET` (-1) for an anonymous one. ``observer (6,)`` is the
+  radar's position and velocity at the scan (unused by cartesian detections; the velocity only by range
+  rates; a ``(3,)`` position will do for a scan without range rates).
 * Capacity: a scan may need a new row per detection, so it needs
   ``n + D <= M``; otherwise :func:`tracker_scan` writes nothing and returns
   ``n = -1`` (``next_id`` as given, no refusals). Size M for the most
@@ -89,7 +91,7 @@ NO_TARGET = -1
 
 # Columns of the parameter block (:func:`tracker_params`).
 (ACCEL_PSD, GATE_3DOF, GATE_6DOF, CONFIRM_M, CONFIRM_N, DELETE_TENTATIVE, DELETE_COASTING,
- MAX_POSITION_STD, INIT_VELOCITY_VAR) = range(9)
+ MAX_POSITION_STD, INIT_VELOCITY_VAR, GATE_4DOF) = range(10)
 
 _LIMITS = limits(
     accel_psd=(0.0, math.inf, "accel_psd must be finite and >= 0"),
@@ -101,13 +103,14 @@ _LIMITS = limits(
     delete_coasting=(1.0, 2.0**62, "delete_coasting_misses must be >= 1"),
     max_position_std=(5e-324, math.inf, "max_position_std must be > 0"),
     init_velocity_var=(0.0, math.inf, "init_velocity_std must be finite"),
+    gate_4dof=(5e-324, math.inf, "gate_4dof must be > 0"),
 )
 
 
 def tracker_params(*, accel_psd: float, gate_3dof: float, gate_6dof: float, confirm_m: int, confirm_n: int,
                    delete_tentative_misses: int, delete_coasting_misses: int, max_position_std: float,
-                   init_velocity_std: float) -> np.ndarray:
-    """The packed ``(1, 9)`` parameter block of the kernels (columns :data:`ACCEL_PSD` ...).
+                   init_velocity_std: float, gate_4dof: float = 13.277) -> np.ndarray:
+    """The packed ``(1, 10)`` parameter block of the kernels (columns :data:`ACCEL_PSD` ...).
 
     Build it once per tracker configuration. The velocity std is stored as
     its square (``init_velocity_std ** 2`` in Python, as the service has
@@ -120,7 +123,8 @@ def tracker_params(*, accel_psd: float, gate_3dof: float, gate_6dof: float, conf
     prm = params(1, accel_psd=float(accel_psd), gate_3dof=float(gate_3dof), gate_6dof=float(gate_6dof),
                  confirm_m=float(confirm_m), confirm_n=float(confirm_n),
                  delete_tentative=float(delete_tentative_misses), delete_coasting=float(delete_coasting_misses),
-                 max_position_std=float(max_position_std), init_velocity_var=float(init_velocity_std) ** 2)
+                 max_position_std=float(max_position_std), init_velocity_var=float(init_velocity_std) ** 2,
+                 gate_4dof=float(gate_4dof))
     check_limits(prm, _LIMITS)
     if confirm_m > confirm_n:
         raise ValueError(f"need confirm_m <= confirm_n, got {confirm_m} of {confirm_n}")
@@ -208,8 +212,9 @@ def _same(a, b):
 
 @njit(cache=True)
 def _kind(m, polar):
-    """A measurement model's code: 0 polar, else the cartesian component count."""
-    return 0 if polar else m
+    """A measurement model's code: minus the polar component count (3, or 4 with the range rate), else the
+    cartesian component count."""
+    return -m if polar else m
 
 
 @njit(cache=True)
@@ -332,7 +337,7 @@ def tracker_scan(X, P, key, identified, status, history, age, hits, misses, n, n
     # it must not take the detection of a confirmed track that coasted.
     gate = np.empty(d)
     for i in range(d):
-        gate[i] = prm[0, GATE_3DOF] if dim[i] == 3 else prm[0, GATE_6DOF]
+        gate[i] = prm[0, GATE_3DOF] if dim[i] == 3 else prm[0, GATE_4DOF] if dim[i] == 4 else prm[0, GATE_6DOF]
     tentative = flags[X.shape[0]:X.shape[0] + n]
     taken = flags[X.shape[0] + n:X.shape[0] + n + d]
     for j in range(n):

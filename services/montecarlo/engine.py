@@ -61,7 +61,9 @@ from uav_aca.services.kernels.angles import velocity_from_row
 from uav_aca.services.kernels.alerting import initial_history
 from uav_aca.services.kernels.dynamics import point_mass_row
 from uav_aca.services.kernels.manoeuvre import intruder_row
-from uav_aca.services.kernels.sensors import _adsb_draws, _radar_draws, adsb_apply, radar_apply, scan_due_row
+from uav_aca.services.kernels.sensors import (
+    _adsb_draws, _radar_draws, adsb_apply, radar_apply, radar_doppler_draws, radar_range_rates, scan_due_row,
+)
 from uav_aca.services.kernels.wellclear import PRESETS, WellClear, violation_row
 from uav_aca.services.perception.step import PerceptionConfig
 from uav_aca.services.sim.step import SimConfig
@@ -203,9 +205,11 @@ def _nearest(p, path):
 
 @njit(cache=True)
 def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, ticks, dt_ns,
-         sensor, sensor_prm, period_ns, address, meas_r, tracker_prm, assess_prm, avoid_prm, waypoints, n_wp,
-         path, separation, half_height, cylinder, nmac_h, nmac_v, wc, alert_prm, fresh_history, out):
-    """One encounter, equipped and unequipped, from tick 0 to ``ticks``; results into ``out`` (``_OUTPUTS``)."""
+         sensor, sensor_prm, rate_std, period_ns, address, meas_r, tracker_prm, assess_prm, avoid_prm, waypoints,
+         n_wp, path, separation, half_height, cylinder, nmac_h, nmac_v, wc, alert_prm, fresh_history, out):
+    """One encounter, equipped and unequipped, from tick 0 to ``ticks``; results into ``out`` (``_OUTPUTS``).
+
+    ``rate_std`` the radar's range-rate sigma (NaN: no range rate; ``meas_r[3]`` its floored variance)."""
     k_int = int_p0.shape[0]
     dt = dt_ns * 1e-9
     key0, key1, vehicle = address[0], address[1], address[2]
@@ -232,7 +236,11 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
     # and the published tracks (the kernels read their first k rows).
     room = k_int + 8
     r_m, az_m, el_m, who = np.empty(room), np.empty(room), np.empty(room), np.empty(room, np.int64)
+    rr_m = np.empty(room)
+    doppler = rate_std == rate_std
+    observer = np.empty(6)
     p_tr, v_tr, sigma, reserve = np.empty((m, 3)), np.empty((m, 3)), np.empty(m), np.empty(m)
+    los_sigma = np.empty(m)
     assessed = np.empty((m, len(decision.ASSESS_COLUMNS)))
     pub_key = np.empty(m, np.int64)
     graded = np.empty((m, fresh_history.shape[0]))
@@ -277,14 +285,21 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
             if size > room:
                 room = size
                 r_m, az_m, el_m, who = np.empty(room), np.empty(room), np.empty(room), np.empty(room, np.int64)
+                rr_m = np.empty(room)
             count = radar_apply(p_o, heading, p_i, u, noise, fa, sensor_prm, r_m, az_m, el_m, who)
+            if doppler:
+                rate_noise, false_rates = radar_doppler_draws(key0, key1, tick, vehicle, k_int, fa.shape[0])
+                radar_range_rates(p_o, v_o, p_i, v_i, who, count, rate_noise, false_rates, rate_std, rr_m)
             for c in range(count):
                 if d == m:
                     break
-                if r_m[c] > 0.0 and math.isfinite(r_m[c]) and math.isfinite(az_m[c]) and math.isfinite(el_m[c]):
+                if (r_m[c] > 0.0 and math.isfinite(r_m[c]) and math.isfinite(az_m[c]) and math.isfinite(el_m[c])
+                        and (not doppler or math.isfinite(rr_m[c]))):
                     Z[d, 0], Z[d, 1], Z[d, 2] = r_m[c], az_m[c], el_m[c]
-                    R[d, 0:3] = meas_r[0:3]
+                    R[d, 0:4] = meas_r[0:4]
                     dim[d], polar[d], target[d] = 3, True, tracker.NO_TARGET
+                    if doppler:
+                        Z[d, 3], dim[d] = rr_m[c], 4
                     d += 1
         elif scan and sensor == ADSB:
             zp, zv = _adsb_draws(key0, key1, tick, vehicle, k_int)
@@ -303,9 +318,10 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
                 if n + d > m:
                     overflow = True
                 else:
+                    observer[0:3], observer[3:6] = p_o, v_o
                     n, next_id, _ = tracker.tracker_scan(
                         X, P, key, identified, status, history, age, hits, misses, n, next_id, Z[:d], R[:d],
-                        dim[:d], polar[:d], target[:d], p_o, tracker_prm)
+                        dim[:d], polar[:d], target[:d], observer, tracker_prm)
             elif n:
                 n = tracker.tracker_prune(X, P, key, identified, status, history, age, hits, misses, n,
                                           tracker_prm)
@@ -317,6 +333,7 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
             p_tr[r], v_tr[r] = X[j, 0:3], X[j, 3:6]
             pub_key[r] = key[j]
             sigma[r] = math.sqrt(max(P[j, 0, 0] + P[j, 1, 1] + P[j, 2, 2], 0.0))
+            los_sigma[r] = decision.line_of_sight_sigma(p_o, X[j], P[j])
             if has_threat and hint_row < 0 and key[j] == threat_key:
                 hint_row = r
 
@@ -327,7 +344,7 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
         for r in range(k):
             reserve[r] = assessed[r, decision.A_RESERVE]
         decision.avoid_tick(stamp, stamp, stamp, stamp, p_o, v_o, p_tr, v_tr, reserve, k, hint_row, waypoints, n_wp,
-                            avoid_prm, state_f, state_i, command)
+                            avoid_prm, state_f, state_i, command, None, None, los_sigma)
         chosen = int(command[decision.O_CHOSEN])
         if chosen >= 0:
             has_threat, threat_key = True, key[rows[chosen]]
@@ -386,9 +403,11 @@ def _inputs(scenario: Scenario, nmac_horizontal_m: float, nmac_vertical_m: float
         kind = RADAR
         sr = max(perception.range_std_m, estimation.range_std_floor_m)
         sa = max(max(perception.azimuth_std_rad, perception.elevation_std_rad), estimation.angle_std_floor_rad)
-        meas_r = [sr * sr, sa * sa, sa * sa, 0.0, 0.0, 0.0]
+        rate_std = math.nan if perception.range_rate_std_mps is None else perception.range_rate_std_mps
+        sv = 0.0 if rate_std != rate_std else max(rate_std, estimation.range_rate_std_floor_mps)
+        meas_r = [sr * sr, sa * sa, sa * sa, sv * sv, 0.0, 0.0]
     else:
-        kind = ADSB if isinstance(sensors, Adsb) else PERFECT
+        kind, rate_std = ADSB if isinstance(sensors, Adsb) else PERFECT, math.nan
         sp = max(perception.position_std_m, estimation.position_std_floor_m) if kind == ADSB \
             else estimation.position_std_floor_m
         sv = max(perception.velocity_std_mps, estimation.velocity_std_floor_mps) if kind == ADSB \
@@ -404,7 +423,7 @@ def _inputs(scenario: Scenario, nmac_horizontal_m: float, nmac_vertical_m: float
         np.array(sim.model_params), np.ascontiguousarray(state.position[free]),
         np.ascontiguousarray(state.velocity[free]), table, offsets,
         round(scenario.duration_s / scenario.dt_s), sim.dt_ns, kind,
-        perception.sensor_params if kind != PERFECT else np.zeros(1), max(perception.period_ns, 1),
+        perception.sensor_params if kind != PERFECT else np.zeros(1), rate_std, max(perception.period_ns, 1),
         np.array([key0, key1, vehicle], dtype=np.int64), np.array(meas_r), estimation_params(estimation),
         conflict.kernel_params, avoidance.kernel_params, avoidance.waypoints, len(avoidance.route), path,
         scenario.separation.minimum_m, volume.half_height_m if cylinder else math.inf, cylinder,

@@ -46,7 +46,8 @@ from uav_aca.schemas import (
 from uav_aca.services.kernels._arrays import nearest
 from uav_aca.services.kernels.philox import stream_key
 from uav_aca.services.kernels.sensors import (
-    adsb_apply, adsb_draws, adsb_params, radar_apply, radar_draws, radar_params, scan_due,
+    adsb_apply, adsb_draws, adsb_params, radar_apply, radar_doppler_draws, radar_draws, radar_params,
+    radar_range_rates, scan_due,
 )
 
 PERFECT, RADAR, ADSB = "perfect", "radar", "adsb"
@@ -76,6 +77,8 @@ class PerceptionConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     max_range_m: float = 8000.0
     p_detect: float = 0.95
     false_alarms_per_scan: float = 0.05
+    range_rate_std_mps: float | None = None
+    """The radar's Doppler range-rate sigma, m/s (None: no range rate measured)."""
     position_std_m: float = 10.0
     velocity_std_mps: float = 0.5
 
@@ -90,6 +93,9 @@ class PerceptionConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.sensor != PERFECT and self.period_ns <= 0:
             raise ValueError(f"period_ns must be positive for the {self.sensor} sensor, got {self.period_ns}")
+        rr = self.range_rate_std_mps
+        if rr is not None and not (math.isfinite(rr) and rr >= 0.0):
+            raise ValueError(f"range_rate_std_mps must be >= 0 and finite, got {rr!r}")
         if self.sensor != PERFECT:
             self.sensor_params  # noqa: B018 -- builds and checks the kernels' parameter array once
 
@@ -139,7 +145,7 @@ class PerceptionConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
                 fov_azimuth_rad=math.radians(s.fov_azimuth_deg),
                 fov_elevation_rad=math.radians(s.fov_elevation_deg),
                 max_range_m=s.max_range_m, p_detect=s.p_detect,
-                false_alarms_per_scan=s.false_alarms_per_scan,
+                false_alarms_per_scan=s.false_alarms_per_scan, range_rate_std_mps=s.range_rate_std_mps,
             )
         if isinstance(s, Adsb):
             return cls(
@@ -278,10 +284,23 @@ def _radar(own: VehicleState, targets: list[VehicleState], at: tuple[int, int, i
     count = radar_apply(np.asarray(own.position, dtype=np.float64), float(own.heading_rad), tg, *draws,
                         config.sensor_params, r, az, el, target)
     angle_std = max(config.azimuth_std_rad, config.elevation_std_rad)
+    if config.range_rate_std_mps is None:
+        return [
+            Detection(sensor=RADAR, range_m=m_r, azimuth_rad=m_az, elevation_rad=m_el,
+                      range_std_m=config.range_std_m, angle_std_rad=angle_std)
+            for m_r, m_az, m_el in zip(r[:count].tolist(), az[:count].tolist(), el[:count].tolist())
+        ]
+    vel = np.array([t.velocity for t in targets], dtype=np.float64).reshape(-1, 3)
+    noise, false_rates = radar_doppler_draws(*at, tg.shape[0], draws.false_alarms.shape[0])
+    rate = np.empty(size)
+    radar_range_rates(np.asarray(own.position, dtype=np.float64), np.asarray(own.velocity, dtype=np.float64), tg,
+                      vel, target, count, noise, false_rates, config.range_rate_std_mps, rate)
     return [
-        Detection(sensor=RADAR, range_m=m_r, azimuth_rad=m_az, elevation_rad=m_el, range_std_m=config.range_std_m,
-                  angle_std_rad=angle_std)
-        for m_r, m_az, m_el in zip(r[:count].tolist(), az[:count].tolist(), el[:count].tolist())
+        Detection(sensor=RADAR, range_m=m_r, azimuth_rad=m_az, elevation_rad=m_el,
+                  range_std_m=config.range_std_m, angle_std_rad=angle_std, range_rate_mps=m_rr,
+                  range_rate_std_mps=config.range_rate_std_mps)
+        for m_r, m_az, m_el, m_rr in zip(r[:count].tolist(), az[:count].tolist(), el[:count].tolist(),
+                                         rate[:count].tolist())
     ]
 
 

@@ -372,3 +372,15 @@ def test_a_full_tracks_message_of_converging_tracks_is_one_bounded_tick():
     _, cmd = avoidance.step(avoidance.AvoidanceState(), own, tracks, assessment, AVOID)
     assert time.perf_counter() - t0 < 1.0  # ~5 ms here; it hung before the bound
     assert cmd.mode in ("avoid", "emergency") and all(math.isfinite(c) for c in cmd.velocity)
+
+
+def test_line_of_sight_sigma_hand_worked():
+    P = np.zeros((6, 6))
+    P[3, 3], P[4, 4], P[5, 5] = 4.0, 9.0, 16.0
+    x = np.array([3.0, 4.0, 0.0, 0.0, 0.0, 0.0])
+    assert decision.line_of_sight_sigma(np.zeros(3), x, P) == pytest.approx(math.sqrt(0.36 * 4 + 0.64 * 9))
+    assert decision.line_of_sight_sigma(x[:3].copy(), x, P) == math.inf  # at the own position: no line of sight
+    P[4, 4] = math.nan
+    assert decision.line_of_sight_sigma(np.zeros(3), x, P) == math.inf  # a covariance not to trust
+    P[4, 4] = -20.0
+    assert decision.line_of_sight_sigma(np.zeros(3), x, P) == math.inf

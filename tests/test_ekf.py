@@ -375,3 +375,58 @@ def test_polar_init_covariance_is_the_fused_product_numpy_computed():
         assert np.array_equal(P[:3, :3], expected) and np.array_equal(np.signbit(P[:3, :3]), np.signbit(expected))
         np.testing.assert_allclose(P[:3, :3], J @ R @ J.T, rtol=1e-12, atol=1e-12 * np.abs(P[:3, :3]).max())
         assert np.array_equal(x, np.concatenate([p, np.zeros(3)])) and not P[:3, 3:].any()
+
+
+def test_polar_measurement_with_range_rate_values_and_jacobian_match_finite_differences():
+    rng = np.random.default_rng(RNG_SEED + 40)
+    for _ in range(50):
+        o, ov = rng.uniform(-1000, 1000, 3), rng.uniform(-50, 50, 3)
+        x = np.concatenate([o + rng.uniform(-5000, 5000, 3), rng.uniform(-60, 60, 3)])
+        z_hat, H = ekf.polar_measurement(x, o, ov)
+        rel = x[:3] - o
+        assert z_hat.shape == (4,) and H.shape == (4, 6)
+        assert z_hat[3] == pytest.approx(rel @ (x[3:] - ov) / np.linalg.norm(rel), rel=1e-12)
+        np.testing.assert_array_equal(z_hat[:3], ekf.polar_measurement(x, o)[0])
+        fd = np.zeros((4, 6))
+        h = 1e-3
+        for j in range(6):
+            dx = np.zeros(6)
+            dx[j] = h
+            d = ekf.polar_measurement(x + dx, o, ov)[0] - ekf.polar_measurement(x - dx, o, ov)[0]
+            d[1] = (d[1] + math.pi) % (2 * math.pi) - math.pi
+            fd[:, j] = d / (2 * h)
+        np.testing.assert_allclose(H, fd, rtol=1e-6, atol=1e-10)
+
+
+def test_init_from_a_range_rate_knows_the_radial_velocity_only():
+    """The prior N(0, s I) conditioned on one range rate: v = c y r̂, P_vv = s (I - c r̂ r̂ᵀ), c = s / (s + q)."""
+    o = np.array([10.0, -20.0, 30.0, 35.0, 5.0, -1.0])
+    z = np.array([2000.0, 0.8, 0.2, -70.0])
+    R = np.diag([15.0**2, 1e-5, 1e-5, 0.5**2])
+    s = 100.0**2
+    x, P = ekf.init_from_polar(z, R, o, 100.0)
+    x3, P3 = ekf.init_from_polar(z[:3], R[:3, :3], o[:3], 100.0)
+    np.testing.assert_array_equal(x[:3], x3[:3])
+    np.testing.assert_array_equal(P[:3, :3], P3[:3, :3])
+    los = (x[:3] - o[:3]) / np.linalg.norm(x[:3] - o[:3])
+    c = s / (s + 0.25)
+    np.testing.assert_allclose(x[3:], c * (-70.0 + los @ o[3:]) * los, rtol=1e-12)
+    np.testing.assert_allclose(P[3:, 3:], s * (np.eye(3) - c * np.outer(los, los)), rtol=1e-12, atol=1e-9)
+    assert math.sqrt(los @ P[3:, 3:] @ los) == pytest.approx(0.5, rel=1e-3)  # the radial sigma: the Doppler's
+    assert (los @ x[3:]) - los @ o[3:] == pytest.approx(-70.0, abs=0.01)  # the measured range rate, recovered
+    with pytest.raises(ValueError, match="observer_pos"):
+        ekf.init_from_polar(z, R, o[:3], 100.0)
+
+
+def test_a_doppler_track_updates_with_its_range_rate():
+    """A 4-component polar update moves the radial velocity toward the measured range rate (and is refused by
+    nothing finite)."""
+    o = np.array([0.0, 0.0, 1000.0, 40.0, 0.0, 0.0])
+    x = np.array([3000.0, 0.0, 1000.0, 0.0, 0.0, 0.0])
+    P = np.diag([100.0, 100.0, 100.0, 2500.0, 2500.0, 2500.0])
+    z_hat, H = ekf.polar_measurement(x, o[:3], o[3:])
+    assert z_hat[3] == pytest.approx(-40.0)  # a still target dead ahead closes at the own speed
+    z = np.array([3000.0, math.pi / 2, 0.0, -100.0])  # it closes at 100 m/s: it flies at 60 m/s toward the UAV
+    x_new, P_new, _ = ekf.update(x, P, z, z_hat, H, np.diag([225.0, 1e-6, 1e-6, 1.0]))
+    assert x_new[3] == pytest.approx(-60.0, abs=0.1) and P_new[3, 3] < 1.01
+    assert abs(x_new[4]) < 1e-6 and abs(x_new[5]) < 1e-6

@@ -302,3 +302,46 @@ def test_a_track_that_diverges_between_scans_is_dropped_without_a_scan():
     assert [t.status for t in state.tracks] == ["tentative"] and state.tracks[0].misses == 0
     state, out = est.step(state, msg(SECOND, [], scan=False), config)
     assert state.tracks == [] and out.tracks == [] and state.rejected == 0 and state.next_id == 2
+
+
+def test_a_doppler_radar_track_knows_its_radial_velocity_from_the_first_scans():
+    """Range rates (pulse-Doppler) used with the observer's velocity: the velocity along the line of sight is
+    known to about the Doppler's sigma from the first scan; a range rate without observer velocity is left out,
+    a bad one rejects its detection."""
+    rng = np.random.default_rng(5)
+    p, v = np.array([3000.0, 1000.0, 1100.0]), np.array([-50.0, 0.0, 0.0])
+    o, ov = np.array([0.0, 0.0, 1000.0]), np.array([30.0, 0.0, 0.0])
+    dt = SECOND // 10
+
+    def scan(k, rate_noise=0.5, velocity=True, rate=None):
+        t = k / 10
+        pk, ok = p + v * t, o + ov * t
+        det = radar(pk, ok, rng)
+        los = (pk - ok) / np.linalg.norm(pk - ok)
+        true_rate = float(los @ (v - ov)) + rng.normal() * rate_noise
+        det = msgspec.structs.replace(det, range_rate_mps=true_rate if rate is None else rate,
+                                      range_rate_std_mps=rate_noise)
+        extra = {"observer_velocity": [float(x) for x in ov]} if velocity else {}
+        return msgspec.structs.replace(msg(k * dt, [det], observer=ok), **extra), los
+
+    messages, los = zip(*[scan(k) for k in range(3)])
+    _, outs = run(list(messages))
+    (t,) = outs[-1].tracks
+    P = np.reshape(t.covariance, (6, 6))
+    u = los[-1]
+    assert math.sqrt(u @ P[3:, 3:] @ u) < 0.5  # radial: the Doppler's sigma, fused over 3 scans
+    assert math.sqrt(np.trace(P[3:, 3:]) - u @ P[3:, 3:] @ u) > 20.0  # cross-range: still the positions'
+    assert abs(u @ (np.array(t.velocity) - v)) < 1.5
+
+    plain, _ = zip(*[scan(k, velocity=False) for k in range(3)])
+    state, outs_plain = run(list(plain))
+    (t_plain,) = outs_plain[-1].tracks
+    assert state.rejected == 0 and math.sqrt(u @ np.reshape(t_plain.covariance, (6, 6))[3:, 3:] @ u) > 20.0
+
+    for bad in (math.nan, math.inf):
+        m, _ = scan(0, rate=bad)
+        state, _ = run([m])
+        assert state.rejected == 1 and not state.tracks
+    m, _ = scan(0)
+    m = msgspec.structs.replace(m, detections=[msgspec.structs.replace(m.detections[0], range_rate_std_mps=-1.0)])
+    assert run([m])[0].rejected == 1

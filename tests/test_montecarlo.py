@@ -23,7 +23,8 @@ def summary_of(scenario):
     return summarise(scenario, flight.truths, flight.consumed_commands())
 
 
-@pytest.mark.parametrize("sensors", [Perfect(), Radar(), Adsb()], ids=["perfect", "radar", "adsb"])
+@pytest.mark.parametrize("sensors", [Perfect(), Radar(), Radar(range_rate_std_mps=1.0), Adsb()],
+                         ids=["perfect", "radar", "doppler", "adsb"])
 def test_the_engine_flies_what_the_services_fly(sensors):
     """Bit for bit: the compiled closed loop and the message pipeline give the same minimum separation."""
     config = generator.GeneratorConfig(sensors=sensors, manoeuvring_fraction=0.5, **SHORT)

@@ -294,3 +294,29 @@ def test_bad_sensor_parameters_fail_at_construction():
     with pytest.raises(ValueError, match="velocity_std_mps"):
         PerceptionConfig(**common, sensor="adsb", velocity_std_mps=-1.0)
     assert PerceptionConfig(**common, sensor="perfect", p_detect=1.5).sensor == "perfect"  # unused fields
+
+
+def test_a_doppler_radar_adds_the_range_rate_and_changes_nothing_else():
+    plain = PerceptionConfig.from_scenario(scenario(RADAR), "own")
+    doppler = PerceptionConfig.from_scenario(scenario(RADAR + "range_rate_std_mps = 0.5\n"), "own")
+    assert plain.range_rate_std_mps is None and doppler.range_rate_std_mps == 0.5
+    _, out_plain = run(plain, [truths(k * DT_NS) for k in range(10)])
+    _, out_doppler = run(doppler, [truths(k * DT_NS) for k in range(10)])
+    seen = 0
+    for a, b in zip(out_plain, out_doppler):
+        assert [(x.range_m, x.azimuth_rad, x.elevation_rad) for x in a.detections] == \
+            [(x.range_m, x.azimuth_rad, x.elevation_rad) for x in b.detections]
+        assert all(x.range_rate_mps is msgspec.UNSET for x in a.detections)
+        for x in b.detections:
+            assert x.range_rate_std_mps == 0.5
+            if abs(x.range_m - 3000.0) < 100:  # "east", 3 km abeam, flying west at 40 m/s: closing at 40 m/s
+                assert abs(x.range_rate_mps + 40.0) < 2.5
+                seen += 1
+            elif abs(x.range_m - math.hypot(4000.0, 50.0)) < 100:  # "north", head-on: 80 m/s
+                assert abs(x.range_rate_mps + 80.0 * 4000.0 / math.hypot(4000.0, 50.0)) < 2.5
+                seen += 1
+            else:
+                assert abs(x.range_rate_mps) <= 250.0  # a false alarm
+    assert seen >= 6
+    with pytest.raises(ValueError, match="range_rate_std_mps"):
+        msgspec.structs.replace(doppler, range_rate_std_mps=math.nan)

@@ -12,7 +12,7 @@ from numba import njit
 from uav_aca.services.kernels.philox import normals, poisson, stream_key, uniforms
 from uav_aca.services.kernels.sensors import (
     adsb_apply, adsb_draws, adsb_params, adsb_report, polar_from_relative, radar_apply, radar_draws, radar_params,
-    radar_scan, relative_from_polar, scan_due,
+    radar_doppler_draws, radar_range_rates, radar_scan, relative_from_polar, scan_due,
 )
 
 RADAR = dict(
@@ -366,3 +366,25 @@ def test_adsb_drops_reports_that_overflow():
     kept = [r.indices.tolist() for r in reports]
     assert [1] in kept and [0, 1] in kept and all(k in ([1], [0, 1]) for k in kept)
     assert all(np.isfinite(r.position).all() for r in reports)
+
+
+def test_radar_range_rates_hand_worked_and_drawn_from_their_own_streams():
+    """The range rate of a detection is r̂ · (v_k − v_o) plus its noise; false alarms take theirs in order."""
+    own, own_v = np.zeros(3), np.array([40.0, 0.0, 0.0])
+    targets = np.array([[3000.0, 0.0, 0.0], [0.0, 4000.0, 0.0], [0.0, 0.0, 0.0]])
+    target_v = np.array([[-60.0, 5.0, 0.0], [0.0, 10.0, 3.0], [1.0, 1.0, 1.0]])
+    who = np.array([1, -1, 0, 2, -1], dtype=np.int64)
+    out = np.empty(5)
+    noise, false_rates = np.array([0.5, -2.0, 7.0]), np.array([11.0, -12.0])
+    radar_range_rates(own, own_v, targets, target_v, who, 5, noise, false_rates, 0.0, out)
+    assert out.tolist() == [10.0, 11.0, -100.0, 0.0, -12.0]  # (a target at the observer: 0)
+    radar_range_rates(own, own_v, targets, target_v, who, 5, noise, false_rates, 2.0, out)
+    assert out.tolist() == [10.0 - 4.0, 11.0, -100.0 + 1.0, 14.0, -12.0]
+    a = at(9, 3)
+    n_draw, fa = radar_doppler_draws(*a, 4000, 4000)
+    assert np.array_equal(radar_doppler_draws(*a, 4000, 4000)[0], n_draw)  # addressed, not stateful
+    assert abs(n_draw.mean()) < 0.05 and abs(n_draw.std() - 1.0) < 0.05
+    assert np.abs(fa).max() <= 250.0 and abs(fa.mean()) < 10.0 and fa.std() == pytest.approx(250 / 3**0.5, rel=0.05)
+    # New streams: the scan's other draws are what they were (the measurement normals are another stream).
+    draws = radar_draws(a, 4000, radar_params(**NOISY))
+    assert not np.array_equal(draws.noise[:, 0], n_draw)

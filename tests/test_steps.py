@@ -102,6 +102,27 @@ def test_emergency_inside_reserve():
     assert cmd.velocity == pytest.approx([-60.0, 0.0, 0.0])
 
 
+def _track_with_velocity_sigma(position, velocity, velocity_sigma_mps):
+    cov = [0.0] * 36
+    cov[21] = cov[28] = cov[35] = velocity_sigma_mps**2
+    return Tracks(header=Header(stamp_ns=0, seq=0, source="test"), vehicle="own",
+                  tracks=[Track(track_id="t0", status="confirmed", position=list(map(float, position)),
+                                velocity=list(map(float, velocity)), covariance=cov)])
+
+
+@pytest.mark.parametrize("velocity_sigma_mps, mode", [(1.0, "avoid"), (30.0, "emergency")])
+def test_a_passed_reserve_is_held_when_the_opening_is_trusted(velocity_sigma_mps, mode):
+    # 100 m behind, flying away at 20 m/s: the route's 40 m/s east opens at 60 m/s. Known to 1 m/s along the line
+    # of sight (a Doppler track), that is 60 sigmas: the reserve is held (the route flown, the mode kept on avoid);
+    # to 30 m/s, 2 sigmas, short of passed_sigmas = 3: the escape, V_max straight away.
+    own = state([0, 0, 1000], [40, 0, 0])
+    trk = _track_with_velocity_sigma([-100, 0, 1000], [-20, 0, 0], velocity_sigma_mps)
+    st, cmd = run_avoidance(avoidance.AvoidanceState(), own, trk)
+    assert cmd.mode == mode
+    assert cmd.velocity == pytest.approx([40.0, 0.0, 0.0] if mode == "avoid" else [60.0, 0.0, 0.0])
+    assert st.threat == "t0"
+
+
 def test_hysteresis_then_return_then_nominal():
     st = avoidance.AvoidanceState(mode="avoid", last_stamp_ns=0, leg_start=[0.0, 0.0, 1000.0])
     own_off = state([1000, -100, 1000], [40, 0, 0], stamp_ns=100_000_000)

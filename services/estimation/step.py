@@ -72,7 +72,9 @@ and back, and builds the messages.
 
 Bad input never raises and never yields NaN: a detection with missing or
 non-finite values (or a polar one without a finite ``observer_position``)
-is skipped; a message older than the last one, or from another observer,
+is skipped; a radar's range rate (pulse-Doppler: a fourth polar component,
+:func:`services.kernels.ekf.polar_measurement`, gated at ``gate_chi2_4dof``)
+is used with the message's ``observer_velocity`` and left out without one; a message older than the last one, or from another observer,
 is skipped whole (the held tracks are republished, unchanged, at the last
 accepted stamp). Each skip adds one to ``state.rejected``.
 """

@@ -72,7 +72,8 @@ miss direction may put before the start. The miss distance is the 3D
 distance at closest approach, not a separate horizontal and vertical miss.
 
 Defaults (:class:`GeneratorConfig`, the default campaign): radar with its
-defaults, 1–3 intruders, 30 % of them manoeuvring (1–2 manoeuvres each),
+defaults and a pulse-Doppler range rate of σ :data:`CAMPAIGN_RANGE_RATE_STD_MPS`
+(a DAA radar measures the radial velocity; ``Radar()`` alone does not), 1–3 intruders, 30 % of them manoeuvring (1–2 manoeuvres each),
 120 s at 0.1 s, S = 150 m, look-ahead 60 s, own UAV at 1000 m and
 30–50 m/s, intruders 20–60 m/s, miss distance 0–300 m, closest approach at
 40–80 s, the five classes equally likely; head-on within ±15° of
@@ -138,6 +139,11 @@ class ClassWeights(Mix):
     vertical: Weight = 1.0
 
 
+CAMPAIGN_RANGE_RATE_STD_MPS = 1.0
+"""The campaign radar's Doppler range-rate sigma, m/s: an assumption, conservative for a pulse-Doppler radar
+(a 10 Hz X-band radar resolves radial velocity to a fraction of a m/s), not a product's data sheet."""
+
+
 class GeneratorConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """What the generated encounters are made of (SI units; angles in degrees). Defaults: the default campaign.
 
@@ -152,7 +158,7 @@ class GeneratorConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
 
     model: Literal["uncorrelated", "classes"] = "uncorrelated"
     uncorrelated: uncorrelated.UncorrelatedModel = uncorrelated.UncorrelatedModel()
-    sensors: SensorModel = Radar()
+    sensors: SensorModel = Radar(range_rate_std_mps=CAMPAIGN_RANGE_RATE_STD_MPS)
     max_intruders: Annotated[int, Meta(ge=1, le=9, description="Intruders per encounter: 1..K.")] = 3
     manoeuvring_fraction: Annotated[
         float, Meta(ge=0, le=1, description="Probability that an intruder manoeuvres.")
@@ -335,7 +341,7 @@ def _toml_value(value) -> str:
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items() if v is not None) + " }"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
 
 
@@ -344,15 +350,17 @@ def scenario_toml(scenario: Scenario) -> str:
 
     Top-level values first, then one ``[section]`` per nested Struct and one
     ``[[vehicles]]`` per vehicle; deeper Structs (a volume, manoeuvres) are
-    inline tables. Floats are written with ``repr``, so they read back exactly.
+    inline tables. Floats are written with ``repr``, so they read back exactly; an optional field that is None
+    (TOML has no null) is left out, to be read back as its default, None.
     """
     data = msgspec.to_builtins(scenario)
     lines, blocks = [], []
     for key, value in data.items():
         if isinstance(value, dict):
-            blocks.append([f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in value.items()])
+            blocks.append([f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in value.items() if v is not None])
         elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-            blocks += [[f"[[{key}]]"] + [f"{k} = {_toml_value(v)}" for k, v in item.items()] for item in value]
+            blocks += [[f"[[{key}]]"] + [f"{k} = {_toml_value(v)}" for k, v in item.items() if v is not None]
+                       for item in value]
         else:
             lines.append(f"{key} = {_toml_value(value)}")
     for block in blocks:

@@ -465,6 +465,17 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _campaign_sensors(args) -> dict:
+    """The campaign's ``[sensors]``: the radar measures range rates unless ``--no-range-rate``."""
+    from uav_aca.services.montecarlo.generator import CAMPAIGN_RANGE_RATE_STD_MPS
+
+    sensors = {"kind": args.sensors}
+    if args.sensors == "radar" and not args.no_range_rate:
+        sensors["range_rate_std_mps"] = (CAMPAIGN_RANGE_RATE_STD_MPS if args.range_rate_std_mps is None
+                                         else args.range_rate_std_mps)
+    return sensors
+
+
 def cmd_montecarlo(args) -> int:
     """A campaign of generated encounters, flown unequipped and equipped; the risk ratio and what it cost."""
     import msgspec
@@ -476,7 +487,7 @@ def cmd_montecarlo(args) -> int:
             "n": args.n, "seed": args.seed, "batch_size": args.batch_size,
             "nmac_horizontal_m": args.nmac_horizontal_m, "nmac_vertical_m": args.nmac_vertical_m,
             "well_clear": args.well_clear,
-            "encounters": {"model": args.model, "sensors": {"kind": args.sensors}, "max_intruders": args.intruders,
+            "encounters": {"model": args.model, "sensors": _campaign_sensors(args), "max_intruders": args.intruders,
                            "manoeuvring_fraction": args.manoeuvring}}, campaign.CampaignConfig)
     except msgspec.ValidationError as exc:
         print(f"aca montecarlo: invalid options: {exc}", file=sys.stderr)
@@ -559,6 +570,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="campaign seed: encounter i is a function of (seed, i)")
     s.add_argument("--sensors", default="radar", choices=["perfect", "radar", "adsb"],
                    help="sensor model of the equipped UAV (default: radar)")
+    s.add_argument("--range-rate-std-mps", type=float, default=None, metavar="SIGMA",
+                   help="the radar's Doppler range-rate sigma, m/s (default: 1.0, the campaign's pulse-Doppler "
+                        "radar; 'aca montecarlo --no-range-rate' flies the radar without range rates)")
+    s.add_argument("--no-range-rate", action="store_true", help="a radar without range rates (before the Doppler)")
     s.add_argument("--intruders", type=int, default=3, help="up to this many intruders per encounter (default: 3)")
     s.add_argument("--model", default="uncorrelated", choices=["uncorrelated", "classes"],
                    help="encounter model (default: uncorrelated; classes: the generator before issue 14)")

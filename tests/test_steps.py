@@ -112,15 +112,23 @@ def _track_with_velocity_sigma(position, velocity, velocity_sigma_mps):
 
 @pytest.mark.parametrize("velocity_sigma_mps, mode", [(1.0, "avoid"), (30.0, "emergency")])
 def test_a_passed_reserve_is_held_when_the_opening_is_trusted(velocity_sigma_mps, mode):
-    # 100 m behind, flying away at 20 m/s: the route's 40 m/s east opens at 60 m/s. Known to 1 m/s along the line
-    # of sight (a Doppler track), that is 60 sigmas: the reserve is held (the route flown, the mode kept on avoid);
-    # to 30 m/s, 2 sigmas, short of passed_sigmas = 3: the escape, V_max straight away.
+    # 170 m behind (inside the 175 m reserve, below the 205 m floor, beyond S = 150 m), flying away at 20 m/s: the
+    # route's 40 m/s east opens at 60 m/s. Known to 1 m/s along the line of sight (a Doppler track), that is 60
+    # sigmas: the reserve is held (the route flown, the mode kept on avoid); to 30 m/s, 2 sigmas, short of
+    # passed_sigmas = 3: the escape, V_max straight away.
     own = state([0, 0, 1000], [40, 0, 0])
-    trk = _track_with_velocity_sigma([-100, 0, 1000], [-20, 0, 0], velocity_sigma_mps)
+    trk = _track_with_velocity_sigma([-170, 0, 1000], [-20, 0, 0], velocity_sigma_mps)
     st, cmd = run_avoidance(avoidance.AvoidanceState(), own, trk)
     assert cmd.mode == mode
     assert cmd.velocity == pytest.approx([40.0, 0.0, 0.0] if mode == "avoid" else [60.0, 0.0, 0.0])
     assert st.threat == "t0"
+
+
+def test_inside_the_protected_sphere_a_passed_reserve_still_escapes():
+    # The same opening track, known to 1 m/s, 100 m behind: inside S the escape, whatever the track does.
+    st, cmd = run_avoidance(avoidance.AvoidanceState(), state([0, 0, 1000], [40, 0, 0]),
+                            _track_with_velocity_sigma([-100, 0, 1000], [-20, 0, 0], 1.0))
+    assert cmd.mode == "emergency" and cmd.velocity == pytest.approx([60.0, 0.0, 0.0])
 
 
 def test_hysteresis_then_return_then_nominal():

@@ -147,14 +147,16 @@ AVOID_PARAMS = (
     "tau_s", "roll_max_rad", "roll_rate_max_radps", "pitch_rate_max_radps", "heading_deadband_rad",
     "path_deadband_rad", "heading_hold_speed_mps", "route_lookahead_m", "waypoint_acceptance_m", "min_leg_m",
     "exit_margin", "hold_s", "rejoin_cross_track_m", "side_hold_rad", "stale_after_s", "contingency_hold_s",
-    "fallback", "core_m", "ghost_s", "passed_sigmas",
+    "fallback", "core_m", "ghost_s", "passed_sigmas", "passed_floor_m",
 )
 """The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code; ``core_m`` the held floor, the
 reserve's core ``S + a t_r^2 / 2 + extra`` plus a margin, 0: no held reserve; ``ghost_s`` how long a deleted
-threat's ghost is kept, 0: none; ``passed_sigmas`` k of the *passed* reserve, inf: none)."""
+threat's ghost is kept, 0: none; ``passed_sigmas`` k of the *passed* reserve, inf: none; ``passed_floor_m`` the
+distance it needs, the protected sphere's radius S: inside it the escape is flown, whatever the track does)."""
 (P_CRUISE, P_LOOKAHEAD, P_DT, P_V_MIN, P_V_MAX, P_TAU, P_ROLL_MAX, P_ROLL_RATE, P_Q_MAX, P_HEADING_DB,
  P_PATH_DB, P_HOLD_SPEED, P_ROUTE_LOOKAHEAD, P_ACCEPTANCE, P_MIN_LEG, P_EXIT_MARGIN, P_HOLD, P_REJOIN,
- P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED) = range(len(AVOID_PARAMS))
+ P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED,
+ P_PASSED_FLOOR) = range(len(AVOID_PARAMS))
 
 HELD = 1.0 - 1e-9
 """A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""
@@ -254,8 +256,8 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
     ``used`` (n,) gets the reserves used (hysteresis included; a held one, the UAV inside it at least
-    ``core_m`` from the track, or passed, ``v_d`` opening from the track by ``passed_sigmas`` of its
-    ``los_sigma``, shrunk to just inside the current distance). A row of
+    ``core_m`` from the track, or passed, at least ``passed_floor_m`` from it with ``v_d`` opening from it by
+    ``passed_sigmas`` of its ``los_sigma``, shrunk to just inside the current distance). A row of
     ``lean`` above 0 is a cooperative UAV: its side of passage is the
     implicit rule's (:mod:`.cooperative`), or its row of ``sense`` where the two differ
     (:func:`.cooperative.heeded_side`), not the remembered side. Selections
@@ -265,7 +267,7 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     horizon, v_min, v_max, side_tol = prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_SIDE_HOLD]
     inflate = mode == AVOID or mode == EMERGENCY
     grow = 1.0 + prm[P_EXIT_MARGIN]
-    core, passed = prm[P_CORE], prm[P_PASSED]
+    core, passed, passed_floor = prm[P_CORE], prm[P_PASSED], prm[P_PASSED_FLOOR]
     em_k, em_d, em_x, em_y, em_z = -1, 0.0, 0.0, 0.0, 0.0
     ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = -1, 0.0, MODE_NONE, 0.0, 0.0, 0.0
     he_k, he_d = -1, 0.0
@@ -282,8 +284,9 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
             if limit > res:
                 res = limit
         if distance < res and ((0.0 < core <= distance)  # inside by the track's uncertainty only: held
-                               or _passed(rx, ry, rz, distance, vdx - vix, vdy - viy, vdz - viz,
-                                          passed * los_sigma[k])):
+                               or (distance >= passed_floor
+                                   and _passed(rx, ry, rz, distance, vdx - vix, vdy - viy, vdz - viz,
+                                               passed * los_sigma[k]))):
             res = distance * HELD
             if he_k < 0 or distance < he_d:
                 he_k, he_d = k, distance

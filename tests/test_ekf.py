@@ -202,15 +202,17 @@ def test_init_from_polar_covariance_matches_monte_carlo():
     assert np.array_equal(x[3:], np.zeros(3)) and P[4, 4] == 4900.0 and P[1, 1] == 4.0
 
 
-@pytest.mark.parametrize("polar", [True, False])
+@pytest.mark.parametrize("polar", [True, False, "doppler"])
 def test_nis_is_chi_square_on_average(polar):
-    """A consistent filter on a truth drawn from its own model: mean NIS = dof."""
-    rng = np.random.default_rng(RNG_SEED + 7 + polar)
+    """A consistent filter on a truth drawn from its own model: mean NIS = dof (4 with the range rate)."""
+    rng = np.random.default_rng(RNG_SEED + 7 + (polar is True) + 2 * (polar == "doppler"))
     q, dt = 0.5, 1.0
     Q = ekf.cv_process_noise(dt, q)
     LQ = np.linalg.cholesky(Q)
-    o = np.zeros(3)
-    if polar:
+    o, ov = np.zeros(3), np.array([30.0, 10.0, 0.0])
+    if polar == "doppler":
+        R = np.diag([20.0**2, 0.001**2, 0.001**2, 0.5**2])
+    elif polar:
         R = np.diag([20.0**2, 0.001**2, 0.001**2])
     else:
         R = np.eye(3) * 9.0
@@ -223,7 +225,13 @@ def test_nis_is_chi_square_on_average(polar):
         for _ in range(40):
             truth = ekf.cv_transition(dt) @ truth + LQ @ rng.normal(size=6)
             x, P = ekf.predict(x, P, dt, q)
-            if polar:
+            if polar == "doppler":
+                rel = truth[:3] - o
+                rate = rel @ (truth[3:] - ov) / np.linalg.norm(rel)
+                z = np.append(polar_truth(truth[:3], o), rate) + rng.normal(size=4) * sd
+                z_hat, H = ekf.polar_measurement(x, o, ov)
+                x, P, nis = ekf.update(x, P, z, z_hat, H, R)
+            elif polar:
                 z = polar_truth(truth[:3], o) + rng.normal(size=3) * sd
                 z_hat, H = ekf.polar_measurement(x, o)
                 x, P, nis = ekf.update(x, P, z, z_hat, H, R)
@@ -232,8 +240,8 @@ def test_nis_is_chi_square_on_average(polar):
                 z_hat, H = ekf.cartesian_measurement(x, with_velocity=False)
                 x, P, nis = ekf.update(x, P, z, z_hat, H, R, angle_rows=())
             nis_all.append(nis)
-    mean = float(np.mean(nis_all))
-    assert 2.8 < mean < 3.2, mean  # 3200 samples: sd of the mean ~ 0.04
+    mean, dof = float(np.mean(nis_all)), 4 if polar == "doppler" else 3
+    assert dof - 0.2 < mean < dof + 0.2, mean  # 3200 samples: sd of the mean ~ 0.04-0.05
 
 
 def brute_force_assignment_value(d2, gate):

@@ -83,7 +83,7 @@ from uav_aca.services.avoidance import coordination
 from uav_aca.services.kernels.decision import (
     AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_GHOST, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_GHOST,
     I_GHOST_LIVE, I_MODE, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT,
-    avoid_params, avoid_tick, line_of_sight_sigma,
+    avoid_params, avoid_tick, line_of_sight_sigmas,
 )
 from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
 from uav_aca.services.kernels.resolution import reserve_radius_row
@@ -99,6 +99,7 @@ _UNSET3 = (math.nan, math.nan, math.nan)
 _ZERO3 = (0.0, 0.0, 0.0)
 _NO_TRACKS = np.empty((0, 3))
 _NO_RESERVES = np.empty(0)
+_NO_COVARIANCES = np.empty((0, 6, 6))
 _ZERO7 = (0.0,) * 7
 HOLD_MARGIN_M = 30.0
 """How far beyond the reserve's core a reserve is held rather than escaped (m): the estimate's error the held
@@ -326,11 +327,11 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
         p_tr = np.array([t.position for t, _ in threats], dtype=np.float64)
         v_tr = np.array([t.velocity for t, _ in threats], dtype=np.float64)
         reserves = np.array([r for _, r in threats], dtype=np.float64)
-        los_sigma = np.array([line_of_sight_sigma(pv[0], np.concatenate((p_tr[r], v_tr[r])),
-                                                  np.array(t.covariance, dtype=np.float64).reshape(6, 6))
-                              for r, (t, _) in enumerate(threats)])
+        covariances = np.array([t.covariance for t, _ in threats], dtype=np.float64).reshape(k, 6, 6)
     else:
-        p_tr, v_tr, reserves, los_sigma = _NO_TRACKS, _NO_TRACKS, _NO_RESERVES, _NO_RESERVES
+        p_tr, v_tr, reserves, covariances = _NO_TRACKS, _NO_TRACKS, _NO_RESERVES, _NO_COVARIANCES
+    los_sigma = np.empty(k)
+    line_of_sight_sigmas(pv[0], np.hstack((p_tr, v_tr)), covariances, los_sigma)
     hint_row = next((row for row, (t, _) in enumerate(threats) if t.track_id == state.threat), -1)
     # The kernel's state, in its F_* and I_* order.
     state_f = np.array([state.roll_cmd_rad, *(state.leg_start or _UNSET3), state.clear_s, *(state.side or _ZERO3),

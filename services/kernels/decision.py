@@ -351,6 +351,14 @@ def line_of_sight_sigma(p_own, x, P):
 
 
 @njit(cache=True)
+def line_of_sight_sigmas(p_own, X, P, out):
+    """:func:`line_of_sight_sigma` of every row of ``X`` (K, 6), ``P`` (K, 6, 6) into ``out`` (K,): the service's
+    call, every tick, with zero rows too (so its first tick compiles it)."""
+    for k in range(X.shape[0]):
+        out[k] = line_of_sight_sigma(p_own, X[k], P[k])
+
+
+@njit(cache=True)
 def _at(p_tr, v_tr, n, lag_s):
     """The first ``n`` track positions ``lag_s`` later on their velocities (constant velocity): the tracks
     at the own state's time when they are older (live data arriving late); a plain copy at zero lag."""

@@ -124,11 +124,30 @@ def test_a_passed_reserve_is_held_when_the_opening_is_trusted(velocity_sigma_mps
     assert st.threat == "t0"
 
 
-def test_inside_the_protected_sphere_a_passed_reserve_still_escapes():
-    # The same opening track, known to 1 m/s, 100 m behind: inside S the escape, whatever the track does.
-    st, cmd = run_avoidance(avoidance.AvoidanceState(), state([0, 0, 1000], [40, 0, 0]),
-                            _track_with_velocity_sigma([-100, 0, 1000], [-20, 0, 0], 1.0))
-    assert cmd.mode == "emergency" and cmd.velocity == pytest.approx([60.0, 0.0, 0.0])
+@pytest.mark.parametrize("height_m, climb", [(0.0, 1.0), (20.0, -1.0), (-20.0, 1.0)])
+def test_inside_the_protected_sphere_a_passed_track_is_left_by_the_vertical_break(height_m, climb):
+    # The same opening track, known to 1 m/s, 100 m behind (inside S): the route's heading and speed at the 20 deg
+    # path-angle limit away from its altitude (a climb from one level with the UAV), the mode avoid; known to
+    # 30 m/s only: the escape.
+    own = state([0, 0, 1000], [40, 0, 0])
+    st, cmd = run_avoidance(avoidance.AvoidanceState(), own,
+                            _track_with_velocity_sigma([-100, 0, 1000 + height_m], [-20, 0, 0], 1.0))
+    g = math.radians(20.0)
+    assert cmd.mode == "avoid" and st.threat == "t0"
+    assert cmd.velocity == pytest.approx([40.0 * math.cos(g), 0.0, climb * 40.0 * math.sin(g)])
+    _, cmd = run_avoidance(avoidance.AvoidanceState(), own,
+                           _track_with_velocity_sigma([-100, 0, 1000 + height_m], [-20, 0, 0], 30.0))
+    assert cmd.mode == "emergency"
+
+
+def test_a_vertical_break_that_would_close_is_not_flown():
+    # 100 m behind and 5 m above, following at 36 m/s: the route's level 40 m/s opens by 4.0 m/s (3 sigmas are
+    # 3 m/s); the 20 deg descent away from it gives up 2.4 m/s of the along-track speed for 13.7 m/s down, which
+    # opens by only 2.3 m/s here: the route is flown.
+    own = state([0, 0, 1000], [40, 0, 0])
+    st, cmd = run_avoidance(avoidance.AvoidanceState(), own,
+                            _track_with_velocity_sigma([-100, 0, 1005], [36, 0, 0], 1.0))
+    assert cmd.mode == "avoid" and cmd.velocity == pytest.approx([40.0, 0.0, 0.0])
 
 
 def test_hysteresis_then_return_then_nominal():

@@ -153,13 +153,15 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     ghost_s: float = 10.0
     """How long a threat whose track was deleted while avoiding is flown on as a ghost (0: not)."""
     passed_sigmas: float = 3.0
-    """The passed reserve: inside a reserve closer than ``core_m`` but at least ``passed_floor_m`` from the track,
-    it is held all the same while the route's velocity opens from the track faster than this many of the
-    track's velocity sigmas along the line of sight (inf: never)."""
-    passed_floor_m: float = math.inf
-    """The passed reserve's floor: :meth:`from_scenario` sets the separation minimum S (inside the protected
-    sphere the escape is flown, whatever the track does: it buys the vertical gap an NMAC is judged by); inf:
-    no passed reserve."""
+    """The passed reserve: inside a reserve closer than ``core_m``, it is held all the same while the route's
+    velocity opens from the track faster than this many of the track's velocity sigmas along the line of
+    sight (inf: never)."""
+    passed_floor_m: float = 150.0
+    """Below it a passed track is left by the vertical break (``v_d``'s heading at ``flight_path_max_rad`` away
+    from the track's altitude: the 100 ft an NMAC is judged by); :meth:`from_scenario` sets the separation
+    minimum S."""
+    flight_path_max_rad: float = math.radians(20.0)
+    """The vertical break's path angle (:meth:`from_scenario`: the scenario's climb/descent limit)."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -199,6 +201,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
                                       scenario.reserve.response_s, 0.0, scenario.reserve.k_sigma,
                                       scenario.reserve.extra_m) + HOLD_MARGIN_M,
             passed_floor_m=scenario.separation.minimum_m,
+            flight_path_max_rad=math.radians(lim.flight_path_max_deg),
         )
 
     def __post_init__(self) -> None:
@@ -210,9 +213,11 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ValueError("stale_after_s must be > 0 and contingency_hold_s >= 0")
         if not self.cooperative_lean > 1.0:
             raise ValueError(f"cooperative_lean must be > 1 (a margin against noise), got {self.cooperative_lean!r}")
-        if not (self.passed_sigmas >= 0.0 and self.passed_floor_m >= 0.0):
-            raise ValueError(f"passed_sigmas and passed_floor_m must be >= 0 (inf: no passed reserve), got "
-                             f"{self.passed_sigmas!r}, {self.passed_floor_m!r}")
+        if not (self.passed_sigmas >= 0.0 and self.passed_floor_m >= 0.0
+                and 0.0 <= self.flight_path_max_rad < 0.5 * math.pi):
+            raise ValueError(f"passed_sigmas and passed_floor_m must be >= 0 (inf: no passed reserve) and "
+                             f"flight_path_max_rad in [0, pi/2), got {self.passed_sigmas!r}, {self.passed_floor_m!r}, "
+                             f"{self.flight_path_max_rad!r}")
         if not self.coordination_max_age_s > 0.0:
             raise ValueError(f"coordination_max_age_s must be > 0, got {self.coordination_max_age_s!r}")
         zero = np.zeros((1, 3))
@@ -245,6 +250,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             stale_after_s=self.stale_after_s, contingency_hold_s=self.contingency_hold_s,
             fallback=FALLBACKS.index(self.contingency_fallback), core_m=self.core_m, ghost_s=self.ghost_s,
             passed_sigmas=self.passed_sigmas, passed_floor_m=self.passed_floor_m,
+            flight_path_max_rad=self.flight_path_max_rad,
         )
 
 

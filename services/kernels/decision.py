@@ -147,16 +147,17 @@ AVOID_PARAMS = (
     "tau_s", "roll_max_rad", "roll_rate_max_radps", "pitch_rate_max_radps", "heading_deadband_rad",
     "path_deadband_rad", "heading_hold_speed_mps", "route_lookahead_m", "waypoint_acceptance_m", "min_leg_m",
     "exit_margin", "hold_s", "rejoin_cross_track_m", "side_hold_rad", "stale_after_s", "contingency_hold_s",
-    "fallback", "core_m", "ghost_s", "passed_sigmas", "passed_floor_m",
+    "fallback", "core_m", "ghost_s", "passed_sigmas", "passed_floor_m", "flight_path_max_rad",
 )
 """The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code; ``core_m`` the held floor, the
 reserve's core ``S + a t_r^2 / 2 + extra`` plus a margin, 0: no held reserve; ``ghost_s`` how long a deleted
 threat's ghost is kept, 0: none; ``passed_sigmas`` k of the *passed* reserve, inf: none; ``passed_floor_m`` the
-distance it needs, the protected sphere's radius S: inside it the escape is flown, whatever the track does)."""
+protected sphere's radius S: a track passed closer than it is left by the vertical break; ``flight_path_max_rad``
+the vertical break's path angle)."""
 (P_CRUISE, P_LOOKAHEAD, P_DT, P_V_MIN, P_V_MAX, P_TAU, P_ROLL_MAX, P_ROLL_RATE, P_Q_MAX, P_HEADING_DB,
  P_PATH_DB, P_HOLD_SPEED, P_ROUTE_LOOKAHEAD, P_ACCEPTANCE, P_MIN_LEG, P_EXIT_MARGIN, P_HOLD, P_REJOIN,
  P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED,
- P_PASSED_FLOOR) = range(len(AVOID_PARAMS))
+ P_PASSED_FLOOR, P_GAMMA_MAX) = range(len(AVOID_PARAMS))
 
 HELD = 1.0 - 1e-9
 """A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""
@@ -256,8 +257,9 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
     ``used`` (n,) gets the reserves used (hysteresis included; a held one, the UAV inside it at least
-    ``core_m`` from the track, or passed, at least ``passed_floor_m`` from it with ``v_d`` opening from it by
-    ``passed_sigmas`` of its ``los_sigma``, shrunk to just inside the current distance). A row of
+    ``core_m`` from the track, or passed, ``v_d`` opening from it by ``passed_sigmas`` of its ``los_sigma``,
+    shrunk to just inside the current distance; the nearest passed one closer than ``passed_floor_m`` is left
+    by :func:`_vertical_break` when nothing else is resolved). A row of
     ``lean`` above 0 is a cooperative UAV: its side of passage is the
     implicit rule's (:mod:`.cooperative`), or its row of ``sense`` where the two differ
     (:func:`.cooperative.heeded_side`), not the remembered side. Selections
@@ -271,6 +273,7 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     em_k, em_d, em_x, em_y, em_z = -1, 0.0, 0.0, 0.0, 0.0
     ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = -1, 0.0, MODE_NONE, 0.0, 0.0, 0.0
     he_k, he_d = -1, 0.0
+    vb_k, vb_d = -1, 0.0
     for k in range(n):
         pix, piy, piz = p_tr[k, 0], p_tr[k, 1], p_tr[k, 2]
         vix, viy, viz = v_tr[k, 0], v_tr[k, 1], v_tr[k, 2]
@@ -283,10 +286,13 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
                 limit = distance
             if limit > res:
                 res = limit
-        if distance < res and ((0.0 < core <= distance)  # inside by the track's uncertainty only: held
-                               or (distance >= passed_floor
-                                   and _passed(rx, ry, rz, distance, vdx - vix, vdy - viy, vdz - viz,
-                                               passed * los_sigma[k]))):
+        held = distance < res and 0.0 < core <= distance  # inside by the track's uncertainty only
+        if distance < res and not held and _passed(rx, ry, rz, distance, vdx - vix, vdy - viy, vdz - viz,
+                                                   passed * los_sigma[k]):
+            held = True
+            if distance < passed_floor and (vb_k < 0 or distance < vb_d):
+                vb_k, vb_d = k, distance
+        if held:  # no closing velocity
             res = distance * HELD
             if he_k < 0 or distance < he_d:
                 he_k, he_d = k, distance
@@ -309,6 +315,11 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     if em_k >= 0:
         return MODE_EMERGENCY, em_x, em_y, em_z, em_k
     if ac_k < 0:  # the nearest held track, if any, keeps the avoidance engaged while the UAV is inside it
+        if vb_k >= 0:
+            ok, x, y, z = _vertical_break(px, py, pz, vdx, vdy, vdz, p_tr[vb_k], v_tr[vb_k], prm[P_GAMMA_MAX],
+                                          passed * los_sigma[vb_k])
+            if ok and (n == 1 or _conflict_free(px, py, pz, x, y, z, p_tr, v_tr, used, n, horizon)):
+                return MODE_NONE, x, y, z, he_k
         return MODE_NONE, vdx, vdy, vdz, he_k
     # (no row is an emergency here, so the chosen one is a tangent)
     if n > 1 and not _conflict_free(px, py, pz, ac_x, ac_y, ac_z, p_tr, v_tr, used, n, horizon):
@@ -319,6 +330,27 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
                         np.zeros(n, np.bool_))
         ac_x, ac_y, ac_z = v[0], v[1], v[2]
     return ac_m, ac_x, ac_y, ac_z, ac_k
+
+
+@njit(cache=True)
+def _vertical_break(px, py, pz, vdx, vdy, vdz, p_i, v_i, gamma_max, margin):
+    """``(ok, x, y, z)``: ``v_d``'s heading and speed at the path angle ``gamma_max`` away from the track's altitude
+    (a climb from a track level with the UAV), ok when it still opens from the track by ``margin`` m/s.
+
+    Why: a track passed inside the protected sphere is inside the NMAC cylinder's radius, where what decides
+    an NMAC is the 100 ft of height; ``v_d`` opens in 3-D but keeps the altitude, the escape (``V_max``
+    straight away) gains height but reverses the route. Not ok without a horizontal ``v_d``.
+    """
+    vh = math.sqrt(vdx * vdx + vdy * vdy)
+    if not vh > 0.0:
+        return False, vdx, vdy, vdz
+    speed = math.sqrt(vdx * vdx + vdy * vdy + vdz * vdz)
+    up = -1.0 if p_i[2] > pz else 1.0
+    c, s = math.cos(gamma_max), math.sin(gamma_max)
+    x, y, z = vdx / vh * speed * c, vdy / vh * speed * c, up * speed * s
+    rx, ry, rz = p_i[0] - px, p_i[1] - py, p_i[2] - pz
+    distance = math.sqrt(rx * rx + ry * ry + rz * rz)
+    return _passed(rx, ry, rz, distance, x - v_i[0], y - v_i[1], z - v_i[2], margin), x, y, z
 
 
 @njit(cache=True)

@@ -77,7 +77,7 @@ def oracle_step(state, detections, config):
         observer = est._observer(detections)
         measurements = []
         for det in detections.detections:
-            m = est._measurement(det, observer is not None, config)
+            m = est._measurement(det, observer is not None, config, False)
             if m is None:
                 rejected += 1
             else:
@@ -290,7 +290,7 @@ def _engine_arrays(messages, config):
     for m in messages:
         o = est._observer(m)
         for det in m.detections if m.scan else []:
-            target, polar, z, r = est._measurement(det, True, config)
+            target, polar, z, r = est._measurement(det, True, config, False)
             if target is None:
                 key = tk.NO_TARGET
             elif target[0] == "T":
@@ -463,7 +463,7 @@ def test_parameter_block_checks_and_caches():
     assert prm[0, tk.GATE_4DOF] == 13.277
     assert prm[0, tk.CONFIRM_M] == 2.0 and prm[0, tk.INIT_VELOCITY_VAR] == 100.0**2
     good = dict(accel_psd=1.0, gate_3dof=11.3, gate_6dof=16.8, confirm_m=3, confirm_n=5, delete_tentative_misses=3,
-                delete_coasting_misses=10, max_position_std=1000.0, init_velocity_std=100.0)
+                delete_coasting_misses=10, max_position_std=1000.0, init_velocity_std=100.0, gate_4dof=13.277)
     assert np.array_equal(tk.tracker_params(**good), est.estimation_params(est.EstimationConfig(
         vehicle="x", gate_chi2_3dof=11.3, gate_chi2_6dof=16.8)))
     for bad in (dict(confirm_m=6), dict(confirm_n=63, confirm_m=3), dict(gate_3dof=0.0), dict(accel_psd=-1.0),

@@ -245,8 +245,7 @@ _Measurement = tuple[str | None, bool, list[float], list[float]]
 (the sensors report independent components), ``z`` 3, 4 (a range rate too) or 6 components."""
 
 
-def _measurement(det: Detection, observer_ok: bool, config: EstimationConfig,
-                 moving: bool = False) -> _Measurement | None:
+def _measurement(det: Detection, observer_ok: bool, config: EstimationConfig, moving: bool) -> _Measurement | None:
     """The detection as a measurement, or None if it is invalid.
 
     A radar's range rate is used when the observer's velocity is known (``moving``), else left out (the
@@ -293,14 +292,13 @@ def _observer(detections: Detections) -> np.ndarray | None:
     return None if o is None else np.array(o, dtype=np.float64)
 
 
-def _observer_motion(detections: Detections, observer: np.ndarray | None) -> np.ndarray:
+def _observer_motion(observer: np.ndarray | None, velocity: list[float] | None) -> np.ndarray:
     """The tracker's ``observer`` (6,): the position (zeros without one) and the velocity (zeros without one)."""
-    v = _vector(getattr(detections, "observer_velocity", UNSET))
     out = np.zeros(6)
     if observer is not None:
         out[:3] = observer
-    if v is not None:
-        out[3:] = v
+    if velocity is not None:
+        out[3:] = velocity
     return out
 
 
@@ -397,10 +395,10 @@ def step(state: EstimationState, detections: Detections,
     measurements: list[_Measurement] = []
     observer = _observer(detections)
     held_tracks = _nearest_tracks(state.tracks, MAX_HELD_TRACKS, observer, published_first=True)
-    moving = _vector(getattr(detections, "observer_velocity", UNSET)) is not None
+    observer_velocity = _vector(getattr(detections, "observer_velocity", UNSET))
     if scan:
         for det in detections.detections:
-            m = _measurement(det, observer is not None, config, moving)
+            m = _measurement(det, observer is not None, config, observer_velocity is not None)
             if m is None:
                 rejected += 1
             else:
@@ -436,7 +434,7 @@ def step(state: EstimationState, detections: Detections,
         # size = n + d rows: the kernel's capacity check cannot fail here.
         n, next_id, refused = tracker.tracker_scan(
             X, P, key, identified, status, history, age, hits, misses, n, next_id, Z, R, dim, polar, target,
-            _observer_motion(detections, observer), prm)
+            _observer_motion(observer, observer_velocity), prm)
         rejected += refused
     elif n:
         n = tracker.tracker_prune(X, P, key, identified, status, history, age, hits, misses, n, prm)

@@ -33,7 +33,7 @@ Assessment — ``assess_tracks(p_own (3,), v_own (3,), p_tr, v_tr, sigma (K,), n
 
 Avoidance — ``avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own (3,), v_own (3,),
 p_tr, v_tr, reserve (K,), n, hint_row, waypoints (W, 3), n_wp, prm (AVOID_PARAMS,), state_f (STATE_F,),
-state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None)``
+state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None, los_sigma (K,) = None)``
     One tick of the avoidance service: the command at ``stamp_ns``.
     ``own_stamp_ns`` is the own state's stamp (``stamp_ns`` on an ordinary
     tick, older on a shell's timer tick), ``data_stamp_ns`` the older of the
@@ -45,7 +45,8 @@ state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None)``
     by track id) and passes its row of this tick; ``waypoints`` the planned
     path (first ``n_wp`` rows, see :func:`route.planned_path`). A caller
     whose data are always fresh (every tick's tracks of that tick) passes
-    ``stamp_ns`` for all four stamps. ``state_f``/``state_i`` are read, then
+    ``stamp_ns`` for all four stamps; ``los_sigma`` the tracks' velocity sigmas along the line of sight
+    (:func:`line_of_sight_sigmas`; None: inf, no reserve is passed). ``state_f``/``state_i`` are read, then
     overwritten with the state after the tick (start from
     :func:`initial_state`):
 
@@ -85,7 +86,10 @@ The avoidance tick (the service's method, :mod:`services.avoidance.step`):
    ``core_m`` from its track (inside by the track's uncertainty only), is
    shrunk to just inside the current distance, so no velocity closing on that
    track is flown and none is an emergency (the nearest held track names the
-   threat while nothing else does, so the mode stays ``avoid``); a *ghost*:
+   threat while nothing else does, so the mode stays ``avoid``), and so is a
+   *passed* one, ``v_d`` opening from its track by ``passed_sigmas`` of its
+   ``los_sigma`` (closer than ``passed_floor_m`` the UAV leaves it by
+   :func:`_vertical_break` when nothing else is resolved); a *ghost*:
    when the threat's track is gone while avoiding (``hint_row`` -1: the
    tracker deleted it), its last estimate flown straight on with its last
    reserve is resolved like a track for ``ghost_s`` (it names the threat as

@@ -109,7 +109,7 @@ _LIMITS = limits(
 
 def tracker_params(*, accel_psd: float, gate_3dof: float, gate_6dof: float, confirm_m: int, confirm_n: int,
                    delete_tentative_misses: int, delete_coasting_misses: int, max_position_std: float,
-                   init_velocity_std: float, gate_4dof: float = 13.277) -> np.ndarray:
+                   init_velocity_std: float, gate_4dof: float) -> np.ndarray:
     """The packed ``(1, 10)`` parameter block of the kernels (columns :data:`ACCEL_PSD` ...).
 
     Build it once per tracker configuration. The velocity std is stored as

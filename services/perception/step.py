@@ -284,23 +284,19 @@ def _radar(own: VehicleState, targets: list[VehicleState], at: tuple[int, int, i
     count = radar_apply(np.asarray(own.position, dtype=np.float64), float(own.heading_rad), tg, *draws,
                         config.sensor_params, r, az, el, target)
     angle_std = max(config.azimuth_std_rad, config.elevation_std_rad)
-    if config.range_rate_std_mps is None:
-        return [
-            Detection(sensor=RADAR, range_m=m_r, azimuth_rad=m_az, elevation_rad=m_el,
-                      range_std_m=config.range_std_m, angle_std_rad=angle_std)
-            for m_r, m_az, m_el in zip(r[:count].tolist(), az[:count].tolist(), el[:count].tolist())
-        ]
-    vel = np.array([t.velocity for t in targets], dtype=np.float64).reshape(-1, 3)
-    noise, false_rates = radar_doppler_draws(*at, tg.shape[0], draws.false_alarms.shape[0])
-    rate = np.empty(size)
-    radar_range_rates(np.asarray(own.position, dtype=np.float64), np.asarray(own.velocity, dtype=np.float64), tg,
-                      vel, target, count, noise, false_rates, config.range_rate_std_mps, rate)
+    rates, rate_std = [UNSET] * count, UNSET  # (a radar without Doppler: the fields stay absent)
+    if config.range_rate_std_mps is not None:
+        vel = np.array([t.velocity for t in targets], dtype=np.float64).reshape(-1, 3)
+        noise, false_rates = radar_doppler_draws(*at, tg.shape[0], draws.false_alarms.shape[0])
+        rate = np.empty(size)
+        radar_range_rates(np.asarray(own.position, dtype=np.float64), np.asarray(own.velocity, dtype=np.float64),
+                          tg, vel, target, count, noise, false_rates, config.range_rate_std_mps, rate)
+        rates, rate_std = rate[:count].tolist(), config.range_rate_std_mps
     return [
         Detection(sensor=RADAR, range_m=m_r, azimuth_rad=m_az, elevation_rad=m_el,
                   range_std_m=config.range_std_m, angle_std_rad=angle_std, range_rate_mps=m_rr,
-                  range_rate_std_mps=config.range_rate_std_mps)
-        for m_r, m_az, m_el, m_rr in zip(r[:count].tolist(), az[:count].tolist(), el[:count].tolist(),
-                                         rate[:count].tolist())
+                  range_rate_std_mps=rate_std)
+        for m_r, m_az, m_el, m_rr in zip(r[:count].tolist(), az[:count].tolist(), el[:count].tolist(), rates)
     ]
 
 

@@ -134,8 +134,9 @@ def test_assess_tracks_is_the_batch_wrappers_row_by_row(p_own, v_own, rows, volu
 
 
 @njit
-def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, reserve, n, ids, waypoints, n_wp, prm, out):
-    """What an engine does: avoid_tick tick after tick, the threat remembered by id across reorderings."""
+def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, cov, reserve, n, ids, waypoints, n_wp, prm, out):
+    """What an engine does: avoid_tick tick after tick, the threat remembered by id across reorderings, the
+    tracks' line-of-sight sigmas from their covariances (``cov`` (T, K, 6, 6))."""
     state_f, state_i = initial_state()
     threat = -1
     for t in range(stamps.shape[0]):
@@ -144,8 +145,11 @@ def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, reserve, n, ids, wa
             if ids[t, k] == threat:
                 hint = k
                 break
-        avoid_tick(stamps[t], stamps[t], data_stamps[t], data_stamps[t], p_own[t], v_own[t], p_tr[t], v_tr[t], reserve[t], n[t],
-                   hint, waypoints, n_wp, prm, state_f, state_i, out[t])
+        los_sigma = np.empty(n[t])
+        for k in range(n[t]):
+            los_sigma[k] = decision.line_of_sight_sigma(p_own[t], np.concatenate((p_tr[t, k], v_tr[t, k])), cov[t, k])
+        avoid_tick(stamps[t], stamps[t], data_stamps[t], data_stamps[t], p_own[t], v_own[t], p_tr[t], v_tr[t],
+                   reserve[t], n[t], hint, waypoints, n_wp, prm, state_f, state_i, out[t], None, None, los_sigma)
         chosen = int(out[t, O_CHOSEN])
         if chosen >= 0:
             threat = ids[t, chosen]
@@ -191,6 +195,7 @@ def test_avoid_tick_from_njit_is_the_step(ticks):
     v_own = np.array([own.velocity for own, _, _ in ticks])
     p_tr, v_tr = np.zeros((t, k_max, 3)), np.zeros((t, k_max, 3))
     reserve, n, ids = np.zeros((t, k_max)), np.zeros(t, np.int64), np.full((t, k_max), -1, np.int64)
+    cov = np.zeros((t, k_max, 6, 6))
     for i, (_, tracks, assessment) in enumerate(ticks):
         by_id = {tr.track_id: tr for tr in tracks.tracks}
         rows = [(by_id[a.track_id], a.reserve_m) for a in assessment.assessments]
@@ -198,8 +203,9 @@ def test_avoid_tick_from_njit_is_the_step(ticks):
         n[i] = len(rows)
         for k, (tr, r) in enumerate(rows):
             p_tr[i, k], v_tr[i, k], reserve[i, k], ids[i, k] = tr.position, tr.velocity, r, int(tr.track_id[2:])
+            cov[i, k] = np.reshape(tr.covariance, (6, 6))
     out = np.zeros((t, OUT))
-    fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, reserve, n, ids, AVOID.waypoints, len(AVOID.route),
+    fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, cov, reserve, n, ids, AVOID.waypoints, len(AVOID.route),
               AVOID.kernel_params, out)
     state = avoidance.AvoidanceState()
     for i, (own, tracks, assessment) in enumerate(ticks):

@@ -96,10 +96,12 @@ def test_head_on_avoids_to_the_right_with_a_right_bank():
 
 
 def test_emergency_inside_reserve():
+    # 100 m short of a standing intruder: the flyable escape, at V_max, leaving its altitude at the path
+    # angle limit (20 deg) (the paper's V_max straight back would be a 22 s reversal through it).
     _, cmd = run_avoidance(avoidance.AvoidanceState(), state([0, 0, 1000], [40, 0, 0]),
                            tracks(([100, 0, 1000], [0, 0, 0])))
-    assert cmd.mode == "emergency"
-    assert cmd.velocity == pytest.approx([-60.0, 0.0, 0.0])
+    assert cmd.mode == "emergency" and math.hypot(*cmd.velocity) == pytest.approx(60.0)
+    assert abs(cmd.velocity[2]) == pytest.approx(60.0 * math.sin(math.radians(20.0)))
 
 
 def _track_with_velocity_sigma(position, velocity, velocity_sigma_mps):

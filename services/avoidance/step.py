@@ -13,8 +13,11 @@ route tracking, and back to the route):
   look-ahead; fly the minimum-deviation tangent velocity (eq. 25 with the
   exact speed limits).
 - ``emergency``: inside a reserve sphere closer than its held floor
-  (``core_m``); fly straight away from the intruder at full speed until
-  outside, then tangent again. Inside a reserve but at least ``core_m``
+  (``core_m``), or no velocity clears the cones: the flyable escape
+  (``kernels.escape``), the turn, climb or descent the vehicle can fly that
+  keeps the largest predicted margin from every track (each flown toward
+  the UAV at ``escape_pursuit_rate_radps``), until outside, then tangent
+  again. Inside a reserve but at least ``core_m``
   from its track (inside by the track's uncertainty only) the reserve is
   *held*: the velocity nearest the route's that does not close on it.
   A threat whose track is deleted while avoiding is flown on as a *ghost*
@@ -35,7 +38,7 @@ minimum-deviation velocity outside the union of all the cones instead
 (``kernels.multi``), so one track alone always gets its single-cone answer.
 That solve takes at most ``MAX_CONES`` (8) cones, the most urgent, and checks
 its answer against every other track; when it would need more, the command
-is the emergency escape from the most urgent (the kernel's docstring has the
+is the flyable escape (the kernel's docstring has the
 argument and the guarantee). With at most ``MAX_TRACKS`` (64) tracks in a
 message, the tick's cost has a constant bound (README, Benchmarks).
 
@@ -161,7 +164,11 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     from the track's altitude: the 100 ft an NMAC is judged by); :meth:`from_scenario` sets the separation
     minimum S."""
     flight_path_max_rad: float = math.radians(20.0)
-    """The vertical break's path angle (:meth:`from_scenario`: the scenario's climb/descent limit)."""
+    """The path angle of the vertical break and of the escape's climbs and descents (:meth:`from_scenario`: the
+    scenario's climb/descent limit)."""
+    escape_pursuit_rate_radps: float = math.radians(3.0)
+    """The escape scores its manoeuvres against tracks steering toward the UAV at this turn rate (3 deg/s, the
+    standard rate; 0: flown straight on)."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -218,6 +225,9 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ValueError(f"passed_sigmas and passed_floor_m must be >= 0 (inf: no passed reserve) and "
                              f"flight_path_max_rad in [0, pi/2), got {self.passed_sigmas!r}, {self.passed_floor_m!r}, "
                              f"{self.flight_path_max_rad!r}")
+        if not 0.0 <= self.escape_pursuit_rate_radps < math.inf:
+            raise ValueError(f"escape_pursuit_rate_radps must be finite and >= 0, "
+                             f"got {self.escape_pursuit_rate_radps!r}")
         if not self.coordination_max_age_s > 0.0:
             raise ValueError(f"coordination_max_age_s must be > 0, got {self.coordination_max_age_s!r}")
         zero = np.zeros((1, 3))
@@ -250,7 +260,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             stale_after_s=self.stale_after_s, contingency_hold_s=self.contingency_hold_s,
             fallback=FALLBACKS.index(self.contingency_fallback), core_m=self.core_m, ghost_s=self.ghost_s,
             passed_sigmas=self.passed_sigmas, passed_floor_m=self.passed_floor_m,
-            flight_path_max_rad=self.flight_path_max_rad,
+            flight_path_max_rad=self.flight_path_max_rad, escape_pursuit_rate_radps=self.escape_pursuit_rate_radps,
         )
 
 

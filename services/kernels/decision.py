@@ -94,7 +94,11 @@ The avoidance tick (the service's method, :mod:`services.avoidance.step`):
    tracker deleted it), its last estimate flown straight on with its last
    reserve is resolved like a track for ``ghost_s`` (it names the threat as
    the mode ``avoid``, with ``O_CHOSEN`` -1), so the UAV does not turn back
-   to its route toward an intruder it no longer sees; the most urgent track flown (an emergency, nearest
+   to its route toward an intruder it no longer sees; an emergency (inside a reserve below its held floor, no
+   admissible speed, or the union's) flies the flyable escape against every track (:func:`.escape.escape_row`:
+   the reachable turn, climb or descent of the largest predicted margin from the NMAC cylinder scaled to the
+   reserves, the tracks flown toward the UAV at ``escape_pursuit_rate_radps``); the most urgent track flown (an
+   emergency, nearest
    first, else the earliest reserve entry, ties to the lowest row); if its velocity would enter another track's reserve within
    the look-ahead, the union-of-cones velocity instead (``multi.many_row``,
    at most ``multi.MAX_CONES`` cones solved together, the most urgent, the
@@ -117,6 +121,7 @@ import math
 import numpy as np
 
 from .cooperative import ALWAYS_SPECIAL_RAD, cooperative_side, heeded_side
+from .escape import escape_row
 from .geometry import INF, detect_row
 from .guidance import guidance_row
 from .jit import njit
@@ -152,16 +157,18 @@ AVOID_PARAMS = (
     "path_deadband_rad", "heading_hold_speed_mps", "route_lookahead_m", "waypoint_acceptance_m", "min_leg_m",
     "exit_margin", "hold_s", "rejoin_cross_track_m", "side_hold_rad", "stale_after_s", "contingency_hold_s",
     "fallback", "core_m", "ghost_s", "passed_sigmas", "passed_floor_m", "flight_path_max_rad",
+    "escape_pursuit_rate_radps",
 )
 """The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code; ``core_m`` the held floor, the
 reserve's core ``S + a t_r^2 / 2 + extra`` plus a margin, 0: no held reserve; ``ghost_s`` how long a deleted
 threat's ghost is kept, 0: none; ``passed_sigmas`` k of the *passed* reserve, inf: none; ``passed_floor_m`` the
 protected sphere's radius S: a track passed closer than it is left by the vertical break; ``flight_path_max_rad``
-the vertical break's path angle)."""
+the path angle of the vertical break and of the escape's climbs and descents; ``escape_pursuit_rate_radps`` the
+turn rate toward the UAV the escape flies the tracks at, 0: straight on)."""
 (P_CRUISE, P_LOOKAHEAD, P_DT, P_V_MIN, P_V_MAX, P_TAU, P_ROLL_MAX, P_ROLL_RATE, P_Q_MAX, P_HEADING_DB,
  P_PATH_DB, P_HOLD_SPEED, P_ROUTE_LOOKAHEAD, P_ACCEPTANCE, P_MIN_LEG, P_EXIT_MARGIN, P_HOLD, P_REJOIN,
  P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED,
- P_PASSED_FLOOR, P_GAMMA_MAX) = range(len(AVOID_PARAMS))
+ P_PASSED_FLOOR, P_GAMMA_MAX, P_PURSUIT) = range(len(AVOID_PARAMS))
 
 HELD = 1.0 - 1e-9
 """A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""
@@ -256,8 +263,16 @@ def _conflict_free(px, py, pz, cx, cy, cz, p_tr, v_tr, reserve, n, horizon):
 
 
 @njit(cache=True)
-def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used, lean,
-             sense, los_sigma):
+def _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm):
+    """The flyable escape against every track's reserve as used (:mod:`.escape`)."""
+    return escape_row(p_own[0], p_own[1], p_own[2], v_own[0], v_own[1], v_own[2], vdx, vdy, vdz, p_tr, v_tr, used,
+                      n, prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_TAU], prm[P_ROLL_MAX], prm[P_Q_MAX],
+                      prm[P_GAMMA_MAX], prm[P_PURSUIT])
+
+
+@njit(cache=True)
+def _resolve(p_own, v_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used,
+             lean, sense, los_sigma):
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
     ``used`` (n,) gets the reserves used (hysteresis included; a held one, the UAV inside it at least
@@ -268,13 +283,13 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
     implicit rule's (:mod:`.cooperative`), or its row of ``sense`` where the two differ
     (:func:`.cooperative.heeded_side`), not the remembered side. Selections
     follow Python's ``min`` (the first of equals wins), so the service's
-    earlier per-row loop is reproduced bit for bit.
+    earlier per-row loop is reproduced bit for bit. An emergency flies :func:`_escape` against every row.
     """
     horizon, v_min, v_max, side_tol = prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_SIDE_HOLD]
     inflate = mode == AVOID or mode == EMERGENCY
     grow = 1.0 + prm[P_EXIT_MARGIN]
     core, passed, passed_floor = prm[P_CORE], prm[P_PASSED], prm[P_PASSED_FLOOR]
-    em_k, em_d, em_x, em_y, em_z = -1, 0.0, 0.0, 0.0, 0.0
+    em_k, em_d = -1, 0.0
     ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = -1, 0.0, MODE_NONE, 0.0, 0.0, 0.0
     he_k, he_d = -1, 0.0
     vb_k, vb_d = -1, 0.0
@@ -313,11 +328,12 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
         m, x, y, z = resolve_row(px, py, pz, vdx, vdy, vdz, pix, piy, piz, vix, viy, viz, res, horizon,
                                  v_min, v_max, tol, hx, hy, hz)
         if m == MODE_EMERGENCY and (em_k < 0 or distance < em_d):
-            em_k, em_d, em_x, em_y, em_z = k, distance, x, y, z
+            em_k, em_d = k, distance
         if m != MODE_NONE and (ac_k < 0 or t_in < ac_t):
             ac_k, ac_t, ac_m, ac_x, ac_y, ac_z = k, t_in, m, x, y, z
     if em_k >= 0:
-        return MODE_EMERGENCY, em_x, em_y, em_z, em_k
+        x, y, z = _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm)
+        return MODE_EMERGENCY, x, y, z, em_k
     if ac_k < 0:  # the nearest held track, if any, keeps the avoidance engaged while the UAV is inside it
         if vb_k >= 0:
             ok, x, y, z = _vertical_break(px, py, pz, vdx, vdy, vdz, p_tr[vb_k], v_tr[vb_k], prm[P_GAMMA_MAX],
@@ -333,6 +349,8 @@ def _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row,
         ac_m = many_row(p_own, v_d, p_tr, v_tr, used, n, horizon, v_min, v_max, side_tol, MAX_CONES, v,
                         np.zeros(n, np.bool_))
         ac_x, ac_y, ac_z = v[0], v[1], v[2]
+        if ac_m == MODE_EMERGENCY:
+            ac_x, ac_y, ac_z = _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm)
     return ac_m, ac_x, ac_y, ac_z, ac_k
 
 
@@ -473,8 +491,8 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
                 v_r[n, j] = state_f[F_GHOST + 3 + j]
                 p_r[n, j] = state_f[F_GHOST + j] + age * v_r[n, j]
             res_r[n] = state_f[F_GHOST + 6]
-        res_mode, cx, cy, cz, chosen = _resolve(p_own, px, py, pz, vdx, vdy, vdz, p_r, v_r, res_r, m, hint_row,
-                                                mode, prm, state_f, np.empty(m), lean_r, sense_r, sig_r)
+        res_mode, cx, cy, cz, chosen = _resolve(p_own, v_own, px, py, pz, vdx, vdy, vdz, p_r, v_r, res_r, m,
+                                                hint_row, mode, prm, state_f, np.empty(m), lean_r, sense_r, sig_r)
         record = chosen if chosen < n else -1
         if record < 0 and avoiding and chosen < 0:
             record = hint_row

@@ -17,6 +17,7 @@ from uav_aca.services.kernels.dynamics import point_mass_row
 from uav_aca.services.kernels.escape import STEP_S, _pursue_step, escape_row
 from uav_aca.services.kernels.guidance import guidance_row
 from uav_aca.services.kernels.manoeuvre import intruder_row
+from uav_aca.services.kernels.multi import MAX_CONES
 from uav_aca.services.kernels.resolution import reserve_radius_row
 from uav_aca.services.montecarlo import engine, generator
 
@@ -330,3 +331,24 @@ def test_the_escape_is_finite_and_within_the_speeds(rows, v_own, v_d):
     new = escape((0.0, 0.0, 0.0), v_own, v_d, [(r[:3], r[3:6]) for r in rows], [r[6] for r in rows])
     assert np.isfinite(new).all()
     assert np.linalg.norm(new) <= max(V_MAX, np.linalg.norm(v_d)) * (1 + 1e-12)
+
+
+def test_beyond_max_cones_tracks_the_escape_scores_the_nearest():
+    """12 tracks, 4 of them nearer than the rest: the tick's escape is the kernel's against the 8 nearest."""
+    config = _avoid_config()
+    rng = np.random.default_rng(3)
+    far = [([rng.uniform(2000, 3000), rng.uniform(-500, 500), 1000.0], [-30.0, 0.0, 0.0]) for _ in range(8)]
+    near = [([120.0 + 10 * k, 15.0 * k - 20.0, 1000.0 + 5 * k], [-20.0, 0.0, 0.0]) for k in range(4)]
+    rows = far[:3] + near[:2] + far[3:] + near[2:]  # near rows scattered among the far ones
+    reserves = [150.0 + k for k in range(len(rows))]
+    out = _tick(config, 0, rows, reserves, -1, decision.initial_state())
+    assert out[decision.O_MODE] == decision.EMERGENCY
+    order = np.argsort([math.dist(p, (0.0, 0.0, 1000.0)) for p, _ in rows], kind="stable")[:MAX_CONES]
+    kept = sorted(order.tolist())
+    assert {3, 4, 10, 11} <= set(kept)
+    expected = escape_row(0.0, 0.0, 1000.0, 40.0, 0.0, 0.0, 40.0, 0.0, 0.0, np.array([rows[k][0] for k in kept]),
+                          np.array([rows[k][1] for k in kept]), np.array([reserves[k] for k in kept]), MAX_CONES,
+                          config.lookahead_s, config.speed_min_mps, config.speed_max_mps, config.tau_s,
+                          config.roll_max_rad, config.pitch_rate_max_radps, config.flight_path_max_rad,
+                          config.escape_pursuit_rate_radps)
+    np.testing.assert_array_equal(out[decision.O_V:decision.O_V + 3], expected)

@@ -264,7 +264,16 @@ def _conflict_free(px, py, pz, cx, cy, cz, p_tr, v_tr, reserve, n, horizon):
 
 @njit(cache=True)
 def _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm):
-    """The flyable escape against every track's reserve as used (:mod:`.escape`)."""
+    """The flyable escape against the reserves as used (:mod:`.escape`) of the ``MAX_CONES`` nearest tracks
+    (all of them up to that many; beyond, the nearest, ties to the lower row, kept in row order): its cost is
+    bounded as the union's is (README, Benchmarks: at most 4.6 ms at 8 tracks, 23 ms at 64 unbounded)."""
+    if n > MAX_CONES:
+        distance = np.empty(n)
+        for k in range(n):
+            dx, dy, dz = p_tr[k, 0] - p_own[0], p_tr[k, 1] - p_own[1], p_tr[k, 2] - p_own[2]
+            distance[k] = dx * dx + dy * dy + dz * dz
+        rows = np.sort(np.argsort(distance, kind="mergesort")[:MAX_CONES])
+        p_tr, v_tr, used, n = p_tr[rows], v_tr[rows], used[rows], MAX_CONES
     return escape_row(p_own[0], p_own[1], p_own[2], v_own[0], v_own[1], v_own[2], vdx, vdy, vdz, p_tr, v_tr, used,
                       n, prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_TAU], prm[P_ROLL_MAX], prm[P_Q_MAX],
                       prm[P_GAMMA_MAX], prm[P_PURSUIT])

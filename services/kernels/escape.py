@@ -102,9 +102,13 @@ def _pursue_step(p, v, x, y, z, phi_max):
 
 @njit(cache=True)
 def _score(px, py, pz, speed, psi, gamma, speed_c, psi_c, gamma_c, p_tr, v_tr, reserve, n, tau, roll_max, q_max,
-           horizon, pursuit_rate, outside):
-    """``(score, margin at TIE_S, keeps out)`` of the candidate ``(speed_c, psi_c, gamma_c)`` flown from the own
-    state (``outside`` (n,) is scratch: the tracks whose margin is not negative now)."""
+           horizon, pursuit_rate, outside, best, best_out):
+    """``(score, margin at TIE_S, keeps out, beaten)`` of the candidate ``(speed_c, psi_c, gamma_c)`` flown from
+    the own state (``outside`` (n,) is scratch: the tracks whose margin is not negative now).
+
+    ``beaten``: the flight was cut short because the candidate can no longer beat the best so far (``best``,
+    ``best_out``: its score and whether it keeps out; ``-inf``, False: none), the other values then partial.
+    A score only falls and keeping out can only be lost, so the cut changes no choice."""
     worst, keeps_out = math.inf, True
     for k in range(n):
         d = _margin(p_tr[k, 0] - px, p_tr[k, 1] - py, p_tr[k, 2] - pz, reserve[k])
@@ -140,7 +144,9 @@ def _score(px, py, pz, speed, psi, gamma, speed_c, psi_c, gamma_c, p_tr, v_tr, r
         worst = min(worst, nearest)
         if s == tie_step:
             at_tie = nearest
-    return worst, at_tie, keeps_out
+        if (best_out and not keeps_out) or (worst < best and (best_out or not keeps_out)):
+            return worst, at_tie, keeps_out, True
+    return worst, at_tie, keeps_out, False
 
 
 @njit(cache=True)
@@ -158,16 +164,20 @@ def escape_row(px, py, pz, vx, vy, vz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, ho
     psi_d, gamma_d = heading_flight_path_row(vdx, vdy, vdz)
     outside = np.empty(n, np.bool_)
     best_x, best_y, best_z = vdx, vdy, vdz
-    best, best_tie, best_out = _score(px, py, pz, speed, psi, gamma, math.sqrt(vdx * vdx + vdy * vdy + vdz * vdz),
-                                      psi_d, gamma_d, p_tr, v_tr, reserve, n, tau, roll_max, q_max, horizon,
-                                      pursuit_rate, outside)
+    best, best_tie, best_out, _ = _score(px, py, pz, speed, psi, gamma,
+                                         math.sqrt(vdx * vdx + vdy * vdy + vdz * vdz), psi_d, gamma_d, p_tr, v_tr,
+                                         reserve, n, tau, roll_max, q_max, horizon, pursuit_rate, outside, -math.inf,
+                                         False)
     best_dev = 0.0
     levels = (gamma, gamma_max, -gamma_max)
     for i in range(_TURNS.shape[0]):
         psi_c = wrap_pi_row(psi + _TURNS[i])
         for gamma_c in levels:
-            score, tie, keeps_out = _score(px, py, pz, speed, psi, gamma, speed_c, psi_c, gamma_c, p_tr, v_tr,
-                                           reserve, n, tau, roll_max, q_max, horizon, pursuit_rate, outside)
+            score, tie, keeps_out, beaten = _score(px, py, pz, speed, psi, gamma, speed_c, psi_c, gamma_c, p_tr,
+                                                   v_tr, reserve, n, tau, roll_max, q_max, horizon, pursuit_rate,
+                                                   outside, best, best_out)
+            if beaten:
+                continue
             cx = speed_c * math.cos(gamma_c) * math.sin(psi_c)
             cy = speed_c * math.cos(gamma_c) * math.cos(psi_c)
             cz = speed_c * math.sin(gamma_c)

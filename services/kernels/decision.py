@@ -369,8 +369,9 @@ def _vertical_break(px, py, pz, vdx, vdy, vdz, p_i, v_i, gamma_max, margin):
     (a climb from a track level with the UAV), ok when it still opens from the track by ``margin`` m/s.
 
     Why: a track passed inside the protected sphere is inside the NMAC cylinder's radius, where what decides
-    an NMAC is the 100 ft of height; ``v_d`` opens in 3-D but keeps the altitude, the escape (``V_max``
-    straight away) gains height but reverses the route. Not ok without a horizontal ``v_d``.
+    an NMAC is the 100 ft of height; ``v_d`` opens in 3-D but keeps the altitude, and an escape is an emergency
+    for a track that is leaving (the paper's, ``V_max`` straight away, reversed the route). Not ok without a
+    horizontal ``v_d``.
     """
     vh = math.sqrt(vdx * vdx + vdy * vdy)
     if not vh > 0.0:

@@ -146,8 +146,8 @@ def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, cov, reserve, n, id
                 hint = k
                 break
         los_sigma = np.empty(n[t])
-        for k in range(n[t]):
-            los_sigma[k] = decision.line_of_sight_sigma(p_own[t], np.concatenate((p_tr[t, k], v_tr[t, k])), cov[t, k])
+        decision.line_of_sight_sigmas(p_own[t], np.concatenate((p_tr[t, :n[t]], v_tr[t, :n[t]]), axis=1),
+                                      cov[t, :n[t]], los_sigma)
         avoid_tick(stamps[t], stamps[t], data_stamps[t], data_stamps[t], p_own[t], v_own[t], p_tr[t], v_tr[t],
                    reserve[t], n[t], hint, waypoints, n_wp, prm, state_f, state_i, out[t], None, None, los_sigma)
         chosen = int(out[t, O_CHOSEN])

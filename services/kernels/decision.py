@@ -266,7 +266,8 @@ def _conflict_free(px, py, pz, cx, cy, cz, p_tr, v_tr, reserve, n, horizon):
 def _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm):
     """The flyable escape against the reserves as used (:mod:`.escape`) of the ``MAX_CONES`` nearest tracks
     (all of them up to that many; beyond, the nearest, ties to the lower row, kept in row order): its cost is
-    bounded as the union's is (README, Benchmarks: at most 4.6 ms at 8 tracks, 23 ms at 64 unbounded)."""
+    bounded as the union's is (README, the flyable escape's cost: at most 4.6 ms at 8 tracks, 23 ms at 64
+    unbounded)."""
     if n > MAX_CONES:
         distance = np.empty(n)
         for k in range(n):

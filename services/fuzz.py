@@ -122,6 +122,12 @@ def _mutants(rng: np.random.Generator, kind: str, vehicle: str, base: dict) -> I
         yield enc(doc)
 
 
+LISTENER_LAG_NS = 2_000_000_000
+"""How far a listener the fuzzer cannot see may lag the services: `aca up`'s collector, which nothing
+waits for, judges each truth against the last it took, so on a loaded host a "stale" truth only a tick
+or two old could reach it before the true ones and count as ahead of the sequence (a CI run saw 377
+for 376 sent). A stale case is older than this behind every subscriber."""
+
 FUTURE_TICKS = (200, 10**7)
 """How far ahead a future stamp is, in ticks: beyond any lead a node allows (lockstep or live)."""
 
@@ -137,9 +143,14 @@ def make_case(rng: np.random.Generator, kind: str, topic: str, vehicle: str, lat
     ``dt_ns``; ``live``: the stack runs in real time (a future stamp is
     refused by the clock rather than as a tick not awaited). None when this
     message offers nothing to break that way (a tracks message without
-    tracks has no number to make absurd) or there is nothing old enough to
-    replay.
+    tracks has no number to make absurd), there is nothing old enough to
+    replay, or no stamp is old enough yet to be stale.
     """
+    if kind == "future":
+        ahead = now_ns + dt_ns * int(rng.integers(*FUTURE_TICKS))
+        return msgspec.json.encode(_with_stamp(latest, ahead)), (future_reason if live else unawaited_reason)(topic)
+    if floor_ns < 0:  # nothing is old enough yet for a stale stamp
+        return None
     stale = dt_ns * int(rng.integers(0, floor_ns // dt_ns + 1))
     if kind == "stale":
         doc = _with_stamp(latest, stale)
@@ -148,9 +159,6 @@ def make_case(rng: np.random.Generator, kind: str, topic: str, vehicle: str, lat
     if kind == "duplicate":
         replays = [p for s, p in old if s <= floor_ns]
         return (_pick(rng, replays), stale_reason(topic)) if replays else None
-    if kind == "future":
-        ahead = now_ns + dt_ns * int(rng.integers(*FUTURE_TICKS))
-        return msgspec.json.encode(_with_stamp(latest, ahead)), (future_reason if live else unawaited_reason)(topic)
     decoder = _decoder(topic)
     for payload in _mutants(rng, kind, vehicle, _with_stamp(latest, stale)):
         try:
@@ -264,8 +272,8 @@ class Fuzzer:
 
     def floor_ns(self, k: _Key) -> int:
         """A stamp every subscriber of ``k`` has processed: the oldest of their newest outputs, less a tick
-        (the sim's newest output, truth k+1, answers the commands of k)."""
-        return min(self.progress[s] for s in k.subscribers) - self.dt_ns
+        (the sim's newest output, truth k+1, answers the commands of k), less :data:`LISTENER_LAG_NS`."""
+        return min(self.progress[s] for s in k.subscribers) - self.dt_ns - LISTENER_LAG_NS
 
     # -- sending -------------------------------------------------------------------
     def send(self, n: int) -> None:

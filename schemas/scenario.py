@@ -451,6 +451,20 @@ class GuidanceConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
             ),
         ),
     ] = "paper"
+    pursuit_rate_dps: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "A threat whose track turns toward the UAV at this rate or more (over pursuit_window_s) is "
+                "flown against as a pursuer: the flyable escape's velocity instead of the tangent it would "
+                "follow; 0: never, deg/s."
+            ),
+        ),
+    ] = 1.0
+    pursuit_window_s: Annotated[
+        float, Meta(gt=0, description="The span of tracks a threat's turn toward the UAV is measured over, s.")
+    ] = 4.0
 
 
 class Perfect(Struct, frozen=True, forbid_unknown_fields=True, tag="perfect", tag_field="kind"):

@@ -136,7 +136,7 @@ def test_assess_tracks_is_the_batch_wrappers_row_by_row(p_own, v_own, rows, volu
 @njit
 def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, cov, reserve, n, ids, waypoints, n_wp, prm, out):
     """What an engine does: avoid_tick tick after tick, the threat remembered by id across reorderings, the
-    tracks' line-of-sight sigmas from their covariances (``cov`` (T, K, 6, 6))."""
+    tracks' line-of-sight and turn sigmas from their covariances (``cov`` (T, K, 6, 6))."""
     state_f, state_i = initial_state()
     threat = -1
     for t in range(stamps.shape[0]):
@@ -145,11 +145,13 @@ def fly_ticks(stamps, data_stamps, p_own, v_own, p_tr, v_tr, cov, reserve, n, id
             if ids[t, k] == threat:
                 hint = k
                 break
-        los_sigma = np.empty(n[t])
-        decision.line_of_sight_sigmas(p_own[t], np.concatenate((p_tr[t, :n[t]], v_tr[t, :n[t]]), axis=1),
-                                      cov[t, :n[t]], los_sigma)
+        los_sigma, turn_sigma = np.empty(n[t]), np.empty(n[t])
+        states = np.concatenate((p_tr[t, :n[t]], v_tr[t, :n[t]]), axis=1)
+        decision.line_of_sight_sigmas(p_own[t], states, cov[t, :n[t]], los_sigma)
+        decision.turn_sigmas(states, cov[t, :n[t]], turn_sigma)
         avoid_tick(stamps[t], stamps[t], data_stamps[t], data_stamps[t], p_own[t], v_own[t], p_tr[t], v_tr[t],
-                   reserve[t], n[t], hint, waypoints, n_wp, prm, state_f, state_i, out[t], None, None, los_sigma)
+                   reserve[t], n[t], hint, waypoints, n_wp, prm, state_f, state_i, out[t], None, None, los_sigma,
+                   turn_sigma)
         chosen = int(out[t, O_CHOSEN])
         if chosen >= 0:
             threat = ids[t, chosen]

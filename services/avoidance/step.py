@@ -84,9 +84,9 @@ from uav_aca.schemas import (AVOIDANCE_TRIGGERS, AvoidanceCommand, ConflictAsses
                              Scenario, Track, Tracks, VehicleState, crc32_of)
 from uav_aca.services.avoidance import coordination
 from uav_aca.services.kernels.decision import (
-    AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_GHOST, F_LEG, F_ROLL, F_SAFE, F_SIDE, FALLBACKS, I_GHOST,
-    I_GHOST_LIVE, I_MODE, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT,
-    avoid_params, avoid_tick, line_of_sight_sigmas,
+    AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_GHOST, F_LEG, F_PURSUIT, F_ROLL, F_SAFE, F_SIDE, FALLBACKS,
+    I_GHOST, I_GHOST_LIVE, I_MODE, I_PURSUIT, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT,
+    avoid_params, avoid_tick, line_of_sight_sigmas, turn_sigmas,
 )
 from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
 from uav_aca.services.kernels.resolution import reserve_radius_row
@@ -104,6 +104,7 @@ _NO_TRACKS = np.empty((0, 3))
 _NO_RESERVES = np.empty(0)
 _NO_COVARIANCES = np.empty((0, 6, 6))
 _ZERO7 = (0.0,) * 7
+_ZERO5 = (0.0,) * 5
 HOLD_MARGIN_M = 30.0
 """How far beyond the reserve's core a reserve is held rather than escaped (m): the estimate's error the held
 distance may hide. Measured on branch ``ghost`` (classes model, seed 4, 2,000 encounters): 0 m gave 38 escapes
@@ -169,6 +170,11 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     escape_pursuit_rate_radps: float = math.radians(3.0)
     """The escape scores its manoeuvres against tracks steering toward the UAV at this turn rate (3 deg/s, the
     standard rate; 0: flown straight on)."""
+    pursuit_rate_radps: float = math.radians(1.0)
+    """A threat whose track turned toward the UAV at this rate or more over a ``pursuit_window_s`` is a pursuer:
+    the tangent, which it would follow, gives way to the flyable escape's velocity (0: never)."""
+    pursuit_window_s: float = 4.0
+    """The span of tracks the threat's turn is measured over, s."""
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: str) -> "AvoidanceConfig":
@@ -209,6 +215,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
                                       scenario.reserve.extra_m) + HOLD_MARGIN_M,
             passed_floor_m=scenario.separation.minimum_m,
             flight_path_max_rad=math.radians(lim.flight_path_max_deg),
+            pursuit_rate_radps=math.radians(gd.pursuit_rate_dps), pursuit_window_s=gd.pursuit_window_s,
         )
 
     def __post_init__(self) -> None:
@@ -228,6 +235,9 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         if not 0.0 <= self.escape_pursuit_rate_radps < math.inf:
             raise ValueError(f"escape_pursuit_rate_radps must be finite and >= 0, "
                              f"got {self.escape_pursuit_rate_radps!r}")
+        if not (0.0 <= self.pursuit_rate_radps < math.inf and 0.0 < self.pursuit_window_s < math.inf):
+            raise ValueError(f"pursuit_rate_radps must be finite and >= 0 (0: never) and pursuit_window_s finite "
+                             f"and > 0, got {self.pursuit_rate_radps!r}, {self.pursuit_window_s!r}")
         if not self.coordination_max_age_s > 0.0:
             raise ValueError(f"coordination_max_age_s must be > 0, got {self.coordination_max_age_s!r}")
         zero = np.zeros((1, 3))
@@ -261,6 +271,7 @@ class AvoidanceConfig(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             fallback=FALLBACKS.index(self.contingency_fallback), core_m=self.core_m, ghost_s=self.ghost_s,
             passed_sigmas=self.passed_sigmas, passed_floor_m=self.passed_floor_m,
             flight_path_max_rad=self.flight_path_max_rad, escape_pursuit_rate_radps=self.escape_pursuit_rate_radps,
+            pursuit_rate_radps=self.pursuit_rate_radps, pursuit_window_s=self.pursuit_window_s,
         )
 
 
@@ -296,6 +307,11 @@ class AvoidanceState(msgspec.Struct, frozen=True, kw_only=True):
     ``ghost_live`` 1 while its track lives, 0 once it is a ghost."""
     ghost_stamp_ns: int = -1
     ghost_live: int = 0
+    pursuit: list[float] = []
+    """The threat's velocity when its pursuit window started at ``pursuit_stamp_ns`` (-1: none), its turn
+    rate toward the UAV over the last full window less its noise (rad/s), and its direction's sigma at the
+    window's start (rad)."""
+    pursuit_stamp_ns: int = -1
 
 
 def _assessed_tracks(tracks: Tracks, assessment: ConflictAssessment, floor: int) -> list[tuple[Track, float]]:
@@ -346,14 +362,17 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
         covariances = np.array([t.covariance for t, _ in threats], dtype=np.float64).reshape(k, 6, 6)
     else:
         p_tr, v_tr, reserves, covariances = _NO_TRACKS, _NO_TRACKS, _NO_RESERVES, _NO_COVARIANCES
-    los_sigma = np.empty(k)
-    line_of_sight_sigmas(pv[0], np.hstack((p_tr, v_tr)), covariances, los_sigma)
+    los_sigma, direction_sigma = np.empty(k), np.empty(k)
+    states = np.hstack((p_tr, v_tr))
+    line_of_sight_sigmas(pv[0], states, covariances, los_sigma)
+    turn_sigmas(states, covariances, direction_sigma)
     hint_row = next((row for row, (t, _) in enumerate(threats) if t.track_id == state.threat), -1)
     # The kernel's state, in its F_* and I_* order.
     state_f = np.array([state.roll_cmd_rad, *(state.leg_start or _UNSET3), state.clear_s, *(state.side or _ZERO3),
-                        *(state.safe_velocity or _UNSET3), *(state.ghost or _ZERO7)])
+                        *(state.safe_velocity or _UNSET3), *(state.ghost or _ZERO7), *(state.pursuit or _ZERO5)])
     state_i = np.array([MODE_CODES[state.mode], state.wp_index, max(state.last_stamp_ns, state.timer_ns),
-                        state.contingency_since_ns, state.ghost_stamp_ns, state.ghost_live], dtype=np.int64)
+                        state.contingency_since_ns, state.ghost_stamp_ns, state.ghost_live,
+                        state.pursuit_stamp_ns], dtype=np.int64)
     data_stamp = min(tracks.header.stamp_ns, assessment.header.stamp_ns)
     out = np.empty(OUT)
     lean = sense = None  # (a non-cooperative vehicle calls the kernel as the Monte Carlo engine does)
@@ -366,7 +385,7 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
                                              config.coordination_max_age_s, config.cooperative_ids)
     avoid_tick(stamp, own_stamp, data_stamp, tracks.header.stamp_ns, pv[0], pv[1], p_tr, v_tr, reserves, k,
                hint_row, config.waypoints, len(config.route), config.kernel_params, state_f, state_i, out, lean,
-               sense, los_sigma)
+               sense, los_sigma, direction_sigma)
 
     o, f, i = out.tolist(), state_f.tolist(), state_i.tolist()
     mode = int(o[O_MODE])
@@ -388,6 +407,7 @@ def step(state: AvoidanceState, own: VehicleState, tracks: Tracks, assessment: C
         safe_velocity=state.safe_velocity if math.isnan(f[F_SAFE]) else f[F_SAFE:F_SAFE + 3],
         contingency_since_ns=i[I_SINCE],
         ghost=f[F_GHOST:F_GHOST + 7] if i[I_GHOST] >= 0 else [], ghost_stamp_ns=i[I_GHOST], ghost_live=i[I_GHOST_LIVE],
+        pursuit=f[F_PURSUIT:F_PURSUIT + 5] if i[I_PURSUIT] >= 0 else [], pursuit_stamp_ns=i[I_PURSUIT],
         alerts=_alerts(stamp, own_stamp, data_stamp, config) if mode == CONTINGENCY else [],
         basis=basis[chosen] if chosen >= 0 else "",
     )

@@ -46,7 +46,8 @@ state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None, los_sigma
     path (first ``n_wp`` rows, see :func:`route.planned_path`). A caller
     whose data are always fresh (every tick's tracks of that tick) passes
     ``stamp_ns`` for all four stamps; ``los_sigma`` the tracks' velocity sigmas along the line of sight
-    (:func:`line_of_sight_sigmas`; None: inf, no reserve is passed). ``state_f``/``state_i`` are read, then
+    (:func:`line_of_sight_sigmas`; None: inf, no reserve is passed); ``turn_sigma`` the sigmas of their
+    velocities' directions (:func:`turn_sigmas`; None: 0, the velocities trusted as they are). ``state_f``/``state_i`` are read, then
     overwritten with the state after the tick (start from
     :func:`initial_state`):
 
@@ -56,7 +57,10 @@ state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None, los_sigma
       last flown against the threat (zeros: none); ``F_SAFE:F_SAFE + 3`` the
       velocity commanded on the last tick with fresh data (NaN: none);
       ``F_GHOST:F_GHOST + 7`` the threat's last estimate (position at
-      ``I_GHOST``, velocity, reserve).
+      ``I_GHOST``, velocity, reserve); ``F_PURSUIT:F_PURSUIT + 3`` the
+      threat's velocity at ``I_PURSUIT``, ``F_PURSUIT + 3`` its turn rate
+      toward the UAV over the last full window less its noise (rad/s),
+      ``F_PURSUIT + 4`` its ``turn_sigma`` at ``I_PURSUIT``.
     - ``state_i``: ``I_MODE`` avoidance mode (``NOMINAL``, ``AVOID``,
       ``EMERGENCY``, ``RETURN``; a contingency leaves it as it was);
       ``I_WP`` waypoint flown to; ``I_STAMP`` stamp of the last tick, own
@@ -64,7 +68,8 @@ state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None, los_sigma
       ``dt_s``; a tick older than it steps by 0); ``I_SINCE`` start of the
       current contingency (-1: none); ``I_GHOST`` the stamp of the threat's
       last estimate (-1: none), ``I_GHOST_LIVE`` 1 while its track lives, 0
-      once it is a ghost.
+      once it is a ghost; ``I_PURSUIT`` the tracks' stamp the pursuit
+      window started at (-1: none).
 
     ``out`` gets ``O_MODE`` (the command's mode code, ``CONTINGENCY``
     included), ``O_V:O_V + 3`` commanded velocity, ``O_ROLL``, ``O_Q``
@@ -103,7 +108,12 @@ The avoidance tick (the service's method, :mod:`services.avoidance.step`):
    the look-ahead, the union-of-cones velocity instead (``multi.many_row``,
    at most ``multi.MAX_CONES`` cones solved together, the most urgent, the
    answer checked against every track: a bounded tick whatever the number
-   of tracks);
+   of tracks); a *pursuer*, the threat's track turning toward the UAV at
+   ``pursuit_rate_radps`` or more over the last ``pursuit_window_s``
+   beyond :data:`PURSUIT_SIGMAS` of the turn its ``turn_sigma`` allows
+   (:func:`_pursuit`), is not given the tangent, which it follows: the
+   velocity is the flyable escape's, still ``avoid`` (the emergency stays
+   what it was: inside the held floor, or no admissible velocity);
    without a threat, avoidance is left for ``return`` after ``hold_s``
    clear, and ``return`` for ``nominal`` below ``rejoin_cross_track_m``;
 3. stale data (the tracks/assessment, or the own state on a timer tick, older
@@ -126,7 +136,7 @@ from .geometry import INF, detect_row
 from .guidance import guidance_row
 from .jit import njit
 from .multi import MAX_CONES, many_row
-from .resolution import MODE_EMERGENCY, MODE_NONE, reserve_radius_row, resolve_row
+from .resolution import MODE_EMERGENCY, MODE_NONE, MODE_TANGENT, reserve_radius_row, resolve_row
 from .route import route_row
 from .wellclear import interval_row as wcv_interval_row
 
@@ -157,26 +167,32 @@ AVOID_PARAMS = (
     "path_deadband_rad", "heading_hold_speed_mps", "route_lookahead_m", "waypoint_acceptance_m", "min_leg_m",
     "exit_margin", "hold_s", "rejoin_cross_track_m", "side_hold_rad", "stale_after_s", "contingency_hold_s",
     "fallback", "core_m", "ghost_s", "passed_sigmas", "passed_floor_m", "flight_path_max_rad",
-    "escape_pursuit_rate_radps",
+    "escape_pursuit_rate_radps", "pursuit_rate_radps", "pursuit_window_s",
 )
 """The avoidance parameter block, in order (``fallback``: a ``FALLBACK_*`` code; ``core_m`` the held floor, the
 reserve's core ``S + a t_r^2 / 2 + extra`` plus a margin, 0: no held reserve; ``ghost_s`` how long a deleted
 threat's ghost is kept, 0: none; ``passed_sigmas`` k of the *passed* reserve, inf: none; ``passed_floor_m`` the
 protected sphere's radius S: a track passed closer than it is left by the vertical break; ``flight_path_max_rad``
 the path angle of the vertical break and of the escape's climbs and descents; ``escape_pursuit_rate_radps`` the
-turn rate toward the UAV the escape flies the tracks at, 0: straight on)."""
+turn rate toward the UAV the escape flies the tracks at, 0: straight on; ``pursuit_rate_radps`` the turn rate
+toward the UAV, measured on the threat's track over ``pursuit_window_s``, from which it is flown as a pursuer,
+0: never)."""
 (P_CRUISE, P_LOOKAHEAD, P_DT, P_V_MIN, P_V_MAX, P_TAU, P_ROLL_MAX, P_ROLL_RATE, P_Q_MAX, P_HEADING_DB,
  P_PATH_DB, P_HOLD_SPEED, P_ROUTE_LOOKAHEAD, P_ACCEPTANCE, P_MIN_LEG, P_EXIT_MARGIN, P_HOLD, P_REJOIN,
  P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED,
- P_PASSED_FLOOR, P_GAMMA_MAX, P_PURSUIT) = range(len(AVOID_PARAMS))
+ P_PASSED_FLOOR, P_GAMMA_MAX, P_PURSUIT, P_PURSUIT_RATE, P_PURSUIT_WINDOW) = range(len(AVOID_PARAMS))
+
+PURSUIT_SIGMAS = 3.0
+"""A threat's measured turn counts toward a pursuit beyond this many sigmas of what its estimates' noise
+could turn (:func:`_pursuit`)."""
 
 HELD = 1.0 - 1e-9
 """A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""
 
-F_ROLL, F_LEG, F_CLEAR, F_SIDE, F_SAFE, F_GHOST = 0, 1, 4, 5, 8, 11
-STATE_F = 18
-I_MODE, I_WP, I_STAMP, I_SINCE, I_GHOST, I_GHOST_LIVE = range(6)
-STATE_I = 6
+F_ROLL, F_LEG, F_CLEAR, F_SIDE, F_SAFE, F_GHOST, F_PURSUIT = 0, 1, 4, 5, 8, 11, 18
+STATE_F = 23
+I_MODE, I_WP, I_STAMP, I_SINCE, I_GHOST, I_GHOST_LIVE, I_PURSUIT = range(7)
+STATE_I = 7
 O_MODE, O_V, O_ROLL, O_Q, O_SPEED, O_DEV, O_WP, O_CHOSEN = 0, 1, 4, 5, 6, 7, 8, 11
 OUT = 12
 
@@ -208,6 +224,7 @@ def initial_state():
     state_i[I_STAMP] = -1
     state_i[I_SINCE] = -1
     state_i[I_GHOST] = -1
+    state_i[I_PURSUIT] = -1
     return state_f, state_i
 
 
@@ -282,7 +299,7 @@ def _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm):
 
 @njit(cache=True)
 def _resolve(p_own, v_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hint_row, mode, prm, state_f, used,
-             lean, sense, los_sigma):
+             lean, sense, los_sigma, pursued):
     """Step 2 of the tick: ``(resolution mode, cx, cy, cz, chosen row)``; chosen -1 without a threat.
 
     ``used`` (n,) gets the reserves used (hysteresis included; a held one, the UAV inside it at least
@@ -293,7 +310,8 @@ def _resolve(p_own, v_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hi
     implicit rule's (:mod:`.cooperative`), or its row of ``sense`` where the two differ
     (:func:`.cooperative.heeded_side`), not the remembered side. Selections
     follow Python's ``min`` (the first of equals wins), so the service's
-    earlier per-row loop is reproduced bit for bit. An emergency flies :func:`_escape` against every row.
+    earlier per-row loop is reproduced bit for bit. An emergency flies :func:`_escape` against every row, and
+    so does a tangent (or union) answer when ``pursued`` (the threat is a pursuer).
     """
     horizon, v_min, v_max, side_tol = prm[P_LOOKAHEAD], prm[P_V_MIN], prm[P_V_MAX], prm[P_SIDE_HOLD]
     inflate = mode == AVOID or mode == EMERGENCY
@@ -361,7 +379,58 @@ def _resolve(p_own, v_own, px, py, pz, vdx, vdy, vdz, p_tr, v_tr, reserve, n, hi
         ac_x, ac_y, ac_z = v[0], v[1], v[2]
         if ac_m == MODE_EMERGENCY:
             ac_x, ac_y, ac_z = _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm)
+    if pursued and ac_m == MODE_TANGENT:
+        ac_x, ac_y, ac_z = _escape(p_own, v_own, vdx, vdy, vdz, p_tr, v_tr, used, n, prm)
     return ac_m, ac_x, ac_y, ac_z, ac_k
+
+
+@njit(cache=True)
+def _turn_toward(u0x, u0y, u0z, ux, uy, uz, lx, ly, lz, dt):
+    """The rate at which a velocity turned from ``u0`` to ``u`` in ``dt`` s, positive toward the direction
+    ``l`` (track to UAV), negative away, rad/s (0 for a speed below 1e-6 m/s or ``dt`` 0)."""
+    n0 = math.sqrt(u0x * u0x + u0y * u0y + u0z * u0z)
+    n1 = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if n0 < 1e-6 or n1 < 1e-6 or not dt > 0.0:
+        return 0.0
+    ax, ay, az = u0x / n0, u0y / n0, u0z / n0
+    bx, by, bz = ux / n1, uy / n1, uz / n1
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    angle = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+    along = lx * ax + ly * ay + lz * az  # the turn's sign: toward the part of l across u0
+    toward = (bx - ax) * (lx - along * ax) + (by - ay) * (ly - along * ay) + (bz - az) * (lz - along * az)
+    return angle / dt if toward >= 0.0 else -angle / dt
+
+
+@njit(cache=True)
+def _pursuit(p_own, p_at, v_tr, turn_sigma, hint_row, tracks_stamp_ns, prm, state_f, state_i):
+    """Whether the threat (``hint_row``) is flown as a pursuer this tick; updates its window in the state.
+
+    The window runs on the tracks' stamps: once ``pursuit_window_s`` has passed since it started, the
+    threat's turn toward the UAV over it (:func:`_turn_toward`), less :data:`PURSUIT_SIGMAS` of the turn its
+    two estimates' noise could make (``turn_sigma`` at both ends, independent), is kept and a new window
+    starts. No threat, no window."""
+    if hint_row < 0 or prm[P_PURSUIT_RATE] == 0.0:
+        state_i[I_PURSUIT] = -1
+        state_f[F_PURSUIT + 3] = 0.0
+        return False
+    vx, vy, vz = v_tr[hint_row, 0], v_tr[hint_row, 1], v_tr[hint_row, 2]
+    sigma = turn_sigma[hint_row]
+    start = state_i[I_PURSUIT]
+    span = (tracks_stamp_ns - start) * 1e-9
+    if start < 0 or span < 0.0:
+        state_f[F_PURSUIT + 3] = 0.0
+    elif span >= prm[P_PURSUIT_WINDOW]:
+        noise = PURSUIT_SIGMAS * math.sqrt(state_f[F_PURSUIT + 4] ** 2 + sigma * sigma) / span
+        state_f[F_PURSUIT + 3] = _turn_toward(state_f[F_PURSUIT], state_f[F_PURSUIT + 1], state_f[F_PURSUIT + 2],
+                                              vx, vy, vz, p_own[0] - p_at[hint_row, 0],
+                                              p_own[1] - p_at[hint_row, 1], p_own[2] - p_at[hint_row, 2],
+                                              span) - noise
+    else:
+        return state_f[F_PURSUIT + 3] >= prm[P_PURSUIT_RATE]
+    state_f[F_PURSUIT], state_f[F_PURSUIT + 1], state_f[F_PURSUIT + 2] = vx, vy, vz
+    state_f[F_PURSUIT + 4] = sigma
+    state_i[I_PURSUIT] = tracks_stamp_ns
+    return state_f[F_PURSUIT + 3] >= prm[P_PURSUIT_RATE]
 
 
 @njit(cache=True)
@@ -424,6 +493,36 @@ def line_of_sight_sigmas(p_own, X, P, out):
 
 
 @njit(cache=True)
+def turn_sigma(x, P):
+    """The std of a track's velocity direction: ``sqrt(tr P_vv - v̂ᵀ P_vv v̂) / |v|``, the velocity's error
+    across itself over its speed, rad; inf for a speed below 1e-6 m/s or a variance that is NaN or negative.
+    What a measured turn must exceed to be one (:func:`_pursuit`): a young radar track's direction wanders by
+    several degrees a second at 4 km."""
+    vx, vy, vz = x[3], x[4], x[5]
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if not speed >= 1e-6:
+        return INF
+    u = (vx / speed, vy / speed, vz / speed)
+    along = 0.0
+    for i in range(3):
+        for j in range(3):
+            along += u[i] * P[3 + i, 3 + j] * u[j]
+    total = P[3, 3] + P[4, 4] + P[5, 5]
+    var = total - along
+    if not var >= -1e-9 * abs(total):  # (NaN or negative: a covariance not to trust)
+        return INF
+    return math.sqrt(max(var, 0.0)) / speed
+
+
+@njit(cache=True)
+def turn_sigmas(X, P, out):
+    """:func:`turn_sigma` of every row of ``X`` (K, 6), ``P`` (K, 6, 6) into ``out`` (K,), as
+    :func:`line_of_sight_sigmas`."""
+    for k in range(X.shape[0]):
+        out[k] = turn_sigma(X[k], P[k])
+
+
+@njit(cache=True)
 def _at(p_tr, v_tr, n, lag_s):
     """The first ``n`` track positions ``lag_s`` later on their velocities (constant velocity): the tracks
     at the own state's time when they are older (live data arriving late); a plain copy at zero lag."""
@@ -436,7 +535,8 @@ def _at(p_tr, v_tr, n, lag_s):
 
 @njit(cache=True)
 def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_own, p_tr, v_tr, reserve, n,
-               hint_row, waypoints, n_wp, prm, state_f, state_i, out, lean=None, sense=None, los_sigma=None):
+               hint_row, waypoints, n_wp, prm, state_f, state_i, out, lean=None, sense=None, los_sigma=None,
+               turn_sigma=None):
     """One avoidance tick; arguments, state and outputs as in the module docstring."""
     if lean is None:
         lean = np.zeros(n)
@@ -444,6 +544,8 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
         sense = np.zeros((n, 3))
     if los_sigma is None:
         los_sigma = np.full(n, INF)
+    if turn_sigma is None:
+        turn_sigma = np.zeros(n)
     px, py, pz = p_own[0], p_own[1], p_own[2]
     vx, vy, vz = v_own[0], v_own[1], v_own[2]
     mode = state_i[I_MODE]
@@ -502,8 +604,10 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
                 v_r[n, j] = state_f[F_GHOST + 3 + j]
                 p_r[n, j] = state_f[F_GHOST + j] + age * v_r[n, j]
             res_r[n] = state_f[F_GHOST + 6]
+        pursued = _pursuit(p_own, p_at, v_tr, turn_sigma, hint_row, tracks_stamp_ns, prm, state_f, state_i)
         res_mode, cx, cy, cz, chosen = _resolve(p_own, v_own, px, py, pz, vdx, vdy, vdz, p_r, v_r, res_r, m,
-                                                hint_row, mode, prm, state_f, np.empty(m), lean_r, sense_r, sig_r)
+                                                hint_row, mode, prm, state_f, np.empty(m), lean_r, sense_r, sig_r,
+                                                pursued)
         record = chosen if chosen < n else -1
         if record < 0 and avoiding and chosen < 0:
             record = hint_row
@@ -517,6 +621,9 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
             new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID
             chosen = -1
         elif chosen >= 0:
+            if chosen != hint_row:  # a new threat: its own pursuit window
+                state_i[I_PURSUIT] = -1
+                state_f[F_PURSUIT + 3] = 0.0
             new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID
             state_f[F_SIDE] = cx - v_tr[chosen, 0]
             state_f[F_SIDE + 1] = cy - v_tr[chosen, 1]

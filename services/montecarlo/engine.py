@@ -240,7 +240,7 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
     doppler = rate_std == rate_std
     observer = np.empty(6)
     p_tr, v_tr, sigma, reserve = np.empty((m, 3)), np.empty((m, 3)), np.empty(m), np.empty(m)
-    los_sigma = np.empty(m)
+    los_sigma, direction_sigma = np.empty(m), np.empty(m)
     assessed = np.empty((m, len(decision.ASSESS_COLUMNS)))
     pub_key = np.empty(m, np.int64)
     graded = np.empty((m, fresh_history.shape[0]))
@@ -334,6 +334,7 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
             pub_key[r] = key[j]
             sigma[r] = math.sqrt(max(P[j, 0, 0] + P[j, 1, 1] + P[j, 2, 2], 0.0))
             los_sigma[r] = decision.line_of_sight_sigma(p_o, X[j], P[j])
+            direction_sigma[r] = decision.turn_sigma(X[j], P[j])
             if has_threat and hint_row < 0 and key[j] == threat_key:
                 hint_row = r
 
@@ -344,7 +345,7 @@ def _fly(own_p0, own_v0, own_state0, model, int_p0, int_v0, table, offsets, tick
         for r in range(k):
             reserve[r] = assessed[r, decision.A_RESERVE]
         decision.avoid_tick(stamp, stamp, stamp, stamp, p_o, v_o, p_tr, v_tr, reserve, k, hint_row, waypoints, n_wp,
-                            avoid_prm, state_f, state_i, command, None, None, los_sigma)
+                            avoid_prm, state_f, state_i, command, None, None, los_sigma, direction_sigma)
         chosen = int(command[decision.O_CHOSEN])
         if chosen >= 0:
             has_threat, threat_key = True, key[rows[chosen]]

@@ -91,10 +91,10 @@ def test_the_window_is_the_threats_and_starts_again_with_another():
     assert not decision._pursuit(p_own, p_tr, turned, exact, 0, int(12e9), off.kernel_params, state_f, state_i)
 
 
-@pytest.mark.parametrize("sigma_deg, pursuer", [(0.5, True), (1.0, False)])
-def test_a_turn_counts_beyond_three_sigmas_of_its_estimates_noise(sigma_deg, pursuer):
-    """8 deg in 4 s with the direction's sigma 0.5 deg at both ends: 3 sqrt(2) 0.5 / 4 = 0.53 deg/s of noise,
-    2 - 0.53 >= 1 deg/s, a pursuer; with 1 deg, 2 - 1.06 < 1, not one."""
+@pytest.mark.parametrize("sigma_deg, pursuer", [(2.0, True), (3.0, False)])
+def test_a_turn_counts_beyond_a_sigma_of_its_estimates_noise(sigma_deg, pursuer):
+    """8 deg in 4 s with the direction's sigma 2 deg at both ends: sqrt(2) 2 / 4 = 0.71 deg/s of noise,
+    2 - 0.71 >= 1 deg/s, a pursuer; with 3 deg, 2 - 1.06 < 1, not one."""
     prm = avoidance.AvoidanceConfig.from_scenario(scenario(), "own").kernel_params
     state_f, state_i = decision.initial_state()
     p_own, p_tr, sigma = np.array([0.0, 0.0, 1000.0]), np.array([[0.0, 2000.0, 1000.0]]), np.radians([sigma_deg])

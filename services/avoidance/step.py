@@ -11,7 +11,9 @@ route tracking, and back to the route):
 - ``nominal``: fly the route (carrot chasing on the current leg).
 - ``avoid``: the desired velocity enters a reserve sphere within the
   look-ahead; fly the minimum-deviation tangent velocity (eq. 25 with the
-  exact speed limits).
+  exact speed limits), or, against a threat whose track turns toward the
+  UAV (``pursuit_rate_radps`` over ``pursuit_window_s``, beyond its noise),
+  the flyable escape's velocity: the tangent is what a pursuer follows.
 - ``emergency``: inside a reserve sphere closer than its held floor
   (``core_m``), or no velocity clears the cones: the flyable escape
   (``kernels.escape``), the turn, climb or descent the vehicle can fly that

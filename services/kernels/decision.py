@@ -182,9 +182,12 @@ toward the UAV, measured on the threat's track over ``pursuit_window_s``, from w
  P_SIDE_HOLD, P_STALE_AFTER, P_CONTINGENCY_HOLD, P_FALLBACK, P_CORE, P_GHOST, P_PASSED,
  P_PASSED_FLOOR, P_GAMMA_MAX, P_PURSUIT, P_PURSUIT_RATE, P_PURSUIT_WINDOW) = range(len(AVOID_PARAMS))
 
-PURSUIT_SIGMAS = 3.0
+PURSUIT_SIGMAS = 1.0
 """A threat's measured turn counts toward a pursuit beyond this many sigmas of what its estimates' noise
-could turn (:func:`_pursuit`)."""
+could turn (:func:`_pursuit`). Measured on the default campaign (10,000 encounters, seed 1; README,
+pursuers): 0, 1, 2, 3 sigmas gave 1,343, 1,378, 1,433, 1,494 NMACs equipped (1,542 without the law) and
+7.9, 4.3, 4.5, 4.7 m of weighted extra path (4.9 m); 0 also takes a young track's wander for a turn on the
+paper encounter (the golden recording diverged)."""
 
 HELD = 1.0 - 1e-9
 """A held reserve's radius relative to the current distance (just inside it, whatever the rounding)."""

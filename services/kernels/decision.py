@@ -466,6 +466,17 @@ def _passed(rx, ry, rz, distance, ux, uy, uz, margin):
     return distance > 0.0 and -(rx * ux + ry * uy + rz * uz) / distance > margin
 
 
+@njit(cache=True, inline="always")
+def _velocity_variance_along(P, ux, uy, uz):
+    """``uᵀ P_vv u``: the variance of a track's velocity along the unit vector ``u`` (``P`` (6, 6))."""
+    u = (ux, uy, uz)
+    var = 0.0
+    for i in range(3):
+        for j in range(3):
+            var += u[i] * P[3 + i, 3 + j] * u[j]
+    return var
+
+
 @njit(cache=True)
 def line_of_sight_sigma(p_own, x, P):
     """The std of a track's velocity along the line of sight from ``p_own`` (3,): ``sqrt(r̂ᵀ P_vv r̂)``, m/s.
@@ -479,11 +490,7 @@ def line_of_sight_sigma(p_own, x, P):
     r = math.sqrt(rx * rx + ry * ry + rz * rz)
     if not r > 0.0:
         return INF
-    u = (rx / r, ry / r, rz / r)
-    var = 0.0
-    for i in range(3):
-        for j in range(3):
-            var += u[i] * P[3 + i, 3 + j] * u[j]
+    var = _velocity_variance_along(P, rx / r, ry / r, rz / r)
     return math.sqrt(var) if var >= 0.0 else INF  # (NaN or negative: a covariance not to trust)
 
 
@@ -505,11 +512,7 @@ def turn_sigma(x, P):
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     if not speed >= 1e-6:
         return INF
-    u = (vx / speed, vy / speed, vz / speed)
-    along = 0.0
-    for i in range(3):
-        for j in range(3):
-            along += u[i] * P[3 + i, 3 + j] * u[j]
+    along = _velocity_variance_along(P, vx / speed, vy / speed, vz / speed)
     total = P[3, 3] + P[4, 4] + P[5, 5]
     var = total - along
     if not var >= -1e-9 * abs(total):  # (NaN or negative: a covariance not to trust)

@@ -230,8 +230,8 @@ def test_realtime_one_command_and_two_truths_ahead_are_refused_by_the_clock(tmp_
     for service in ("conflict", "avoidance"):
         # The forged truth, and on a loaded host a few true ones: a node's live clock is the newest stamp it
         # took plus the wall time since, so a true message taken late sets it back by its delay and the next,
-        # on time, can look ahead by more than the lead (4 more in one of them in a CI dry run of 1,530 s, where the
-        # flight still kept within REALTIME_BOUND_M of the clean one, checked above).
+        # on time, can look ahead by more than the lead (4 more in one of them in a CI dry run of 1,530 s,
+        # where the flight still kept within REALTIME_BOUND_M of the clean one, checked above).
         assert 1 <= attack.rejected(service, "uav2", future_reason("truth")) <= 10
 
 

@@ -87,8 +87,8 @@ from uav_aca.schemas import (AVOIDANCE_TRIGGERS, AvoidanceCommand, ConflictAsses
 from uav_aca.services.avoidance import coordination
 from uav_aca.services.kernels.decision import (
     AVOID, COMMAND_MODES, CONTINGENCY, EMERGENCY, F_CLEAR, F_GHOST, F_LEG, F_PURSUIT, F_ROLL, F_SAFE, F_SIDE, FALLBACKS,
-    I_GHOST, I_GHOST_LIVE, I_MODE, I_PURSUIT, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED, O_V, O_WP, OUT,
-    avoid_params, avoid_tick, line_of_sight_sigmas, turn_sigmas,
+    I_GHOST, I_GHOST_LIVE, I_MODE, I_PURSUIT, I_SINCE, I_WP, NOMINAL, O_CHOSEN, O_DEV, O_MODE, O_Q, O_ROLL, O_SPEED,
+    O_V, O_WP, OUT, avoid_params, avoid_tick, line_of_sight_sigmas, turn_sigmas,
 )
 from uav_aca.services.kernels.cooperative import DEFAULT_LEAN
 from uav_aca.services.kernels.resolution import reserve_radius_row

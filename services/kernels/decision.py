@@ -47,8 +47,8 @@ state_i (STATE_I,), out (OUT,), lean (K,) = None, sense (K, 3) = None, los_sigma
     whose data are always fresh (every tick's tracks of that tick) passes
     ``stamp_ns`` for all four stamps; ``los_sigma`` the tracks' velocity sigmas along the line of sight
     (:func:`line_of_sight_sigmas`; None: inf, no reserve is passed); ``turn_sigma`` the sigmas of their
-    velocities' directions (:func:`turn_sigmas`; None: 0, the velocities trusted as they are). ``state_f``/``state_i`` are read, then
-    overwritten with the state after the tick (start from
+    velocities' directions (:func:`turn_sigmas`; None: 0, the velocities trusted as they are).
+    ``state_f``/``state_i`` are read, then overwritten with the state after the tick (start from
     :func:`initial_state`):
 
     - ``state_f``: ``F_ROLL`` roll command (rad); ``F_LEG:F_LEG + 3`` leg
@@ -404,6 +404,13 @@ def _turn_toward(u0x, u0y, u0z, ux, uy, uz, lx, ly, lz, dt):
     return angle / dt if toward >= 0.0 else -angle / dt
 
 
+@njit(cache=True, inline="always")
+def _forget_pursuit(state_f, state_i):
+    """No pursuit window, no turn measured."""
+    state_i[I_PURSUIT] = -1
+    state_f[F_PURSUIT + 3] = 0.0
+
+
 @njit(cache=True)
 def _pursuit(p_own, p_at, v_tr, turn_sigma, hint_row, tracks_stamp_ns, prm, state_f, state_i):
     """Whether the threat (``hint_row``) is flown as a pursuer this tick; updates its window in the state.
@@ -413,8 +420,7 @@ def _pursuit(p_own, p_at, v_tr, turn_sigma, hint_row, tracks_stamp_ns, prm, stat
     two estimates' noise could make (``turn_sigma`` at both ends, independent), is kept and a new window
     starts. No threat, no window."""
     if hint_row < 0 or prm[P_PURSUIT_RATE] == 0.0:
-        state_i[I_PURSUIT] = -1
-        state_f[F_PURSUIT + 3] = 0.0
+        _forget_pursuit(state_f, state_i)
         return False
     vx, vy, vz = v_tr[hint_row, 0], v_tr[hint_row, 1], v_tr[hint_row, 2]
     sigma = turn_sigma[hint_row]
@@ -628,8 +634,7 @@ def avoid_tick(stamp_ns, own_stamp_ns, data_stamp_ns, tracks_stamp_ns, p_own, v_
             chosen = -1
         elif chosen >= 0:
             if chosen != hint_row:  # a new threat: its own pursuit window
-                state_i[I_PURSUIT] = -1
-                state_f[F_PURSUIT + 3] = 0.0
+                _forget_pursuit(state_f, state_i)
             new_mode = EMERGENCY if res_mode == MODE_EMERGENCY else AVOID
             state_f[F_SIDE] = cx - v_tr[chosen, 0]
             state_f[F_SIDE + 1] = cy - v_tr[chosen, 1]

@@ -532,7 +532,7 @@ def cmd_two_equipped(args) -> int:
     rows = []
     with open(args.rows, "w") if args.rows else contextlib.nullcontext() as out:
         sensors = Adsb(position_std_m=args.position_std_m, velocity_std_mps=args.velocity_std_mps)
-        for row in cooperative.run(args.n, args.seed, args.workers, sensors):
+        for row in cooperative.run(args.n, args.seed, args.workers, sensors, args.third_aircraft):
             rows.append(row)
             if out:
                 print(json.dumps(row), file=out, flush=True)
@@ -606,6 +606,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     s.add_argument("--position-std-m", type=float, default=10.0, help="ADS-B position sigma per axis (default: 10)")
     s.add_argument("--velocity-std-mps", type=float, default=0.5, help="ADS-B velocity sigma per axis (default: 0.5)")
+    s.add_argument("--third-aircraft", action="store_true",
+                   help="each pair also meets an unequipped, non-cooperative third aircraft near a's closest approach")
     s.add_argument("--rows", metavar="OUT", help="write each encounter's results here as it is flown (JSON Lines)")
     s.add_argument("--json", metavar="OUT", help="also write the report as JSON here")
     s.set_defaults(func=cmd_two_equipped)

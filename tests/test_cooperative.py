@@ -187,3 +187,37 @@ def test_two_equipped_options_out_of_range_are_one_line_exit_2():
                  ["--position-std-m", "-1"]):
         rc, _, err = run_cli("two-equipped", *argv)
         assert_one_line(rc, err, 2, "aca two-equipped: invalid options")
+
+
+def test_a_third_aircraft_joins_the_same_pair_unequipped_and_closes_on_a_within_the_spread():
+    for i in range(40):
+        kind, pair = campaign.encounter(3, i, "explicit")
+        kind3, trio = campaign.encounter(3, i, "explicit", third=True)
+        assert kind3 == kind and trio.vehicles[:2] == pair.vehicles
+        a, c = trio.vehicles[0], trio.vehicles[2]
+        assert c.id == "c" and not (c.equipped or c.cooperative or c.coordinates)
+        u, r = np.subtract(c.velocity, a.velocity), np.subtract(c.position, a.position)
+        t_cpa = -float(r @ u) / float(u @ u)
+        assert abs(t_cpa - campaign.T_CPA_S) <= campaign.THIRD_SPREAD_S + 1e-9
+        miss = r + t_cpa * u
+        assert math.hypot(miss[0], miss[1]) < campaign.MISS_H_M + 1e-9 and abs(miss[2]) <= campaign.MISS_V_M
+        heading_a, heading_c = (math.degrees(math.atan2(v[0], v[1])) for v in (a.velocity, c.velocity))
+        assert abs((heading_c - heading_a + 180.0) % 360.0 - 180.0) >= 45.0 - 1e-9  # from a side or ahead
+
+
+def test_separation_and_nmac_are_judged_over_every_pair_of_aircraft():
+    t = np.arange(11.0)[:, None]
+    a = np.zeros((11, 3)) + [0.0, 0.0, 1000.0]
+    b = a + [400.0, 0.0, 0.0]
+    c = b + [0.0, 300.0, 20.0] - t * [0.0, 30.0, 0.0]  # passes 20 m above b at t = 10: an NMAC with b only
+    assert campaign._closest([a, b]) == (400.0, False)
+    min_m, nmac = campaign._closest([a, b, c])
+    assert min_m == 20.0 and nmac
+    _, trio = campaign.encounter(3, 0, "noncoop", third=True)
+    straight = campaign._unequipped_min_m(trio)
+    assert straight[0] <= campaign._unequipped_min_m(msgspec.structs.replace(trio, vehicles=trio.vehicles[:2]))[0]
+    s = campaign.summary([{"class": "head-on", "third": True, "unequipped": {"min_m": 90.0, "nmac": True},
+                           **{m: {"min_m": 160.0, "nmac": False, "deviation_m": [5.0, 7.0], "first_side": None}
+                              for m in campaign.MODES}}])
+    assert s["third_aircraft"] == 1 and "both_turned" not in s["coop"]
+    assert "1 with a third aircraft" in campaign.format_report(s)

@@ -29,9 +29,23 @@ beyond the 60 s look-ahead), at a horizontal miss uniform in
 vertical miss uniform in ``[-MISS_V_M, MISS_V_M]``: near collision courses,
 where the two UAVs' noisy views of the side of passage may differ.
 
+With ``third`` (``aca two-equipped --third-aircraft``) the same pair
+meets a third aircraft ``c``: unequipped, non-cooperative (it has no
+cooperative id, so both UAVs give it the paper's law) and straight, on a
+course ±(45°..180°) from ``a``'s, uniform (from a side or ahead, never
+along ``a``), at 30..50 m/s, with its own closest approach to ``a`` at
+``T_CPA_S`` ± ``THIRD_SPREAD_S`` (15 s), uniform, and its own misses drawn
+as the pair's. ``c`` is drawn after the pair from the same generator, so
+encounter ``i`` is the same pair with and without it. This is where the
+implicit rule alone may fail (the union of ``a``'s two cones may fly
+another side than the rule gives ``a``) and the explicit announcement is
+meant to help.
+
 NMAC is the ACAS one (within 500 ft horizontally and 100 ft vertically);
-LoS the scenario's separation sphere (150 m); an induced LoS is a LoS
-equipped where the unequipped pair had none. Deviation: each UAV's
+LoS the scenario's separation sphere (150 m); both are judged over every
+pair of aircraft (``a``–``b``, and with ``c`` also ``a``–``c`` and
+``b``–``c``). An induced LoS is a LoS equipped where the unequipped
+aircraft (all straight) had none. Deviation: each UAV's
 ``|v_cmd - v_desired|`` integrated over the run (m), the mean over UAVs.
 """
 
@@ -56,6 +70,7 @@ SEPARATION_M = 150.0
 LOOKAHEAD_S = 60.0
 MISS_H_M = 120.0
 MISS_V_M = 20.0
+THIRD_SPREAD_S = 15.0
 ALTITUDE_M = 1000.0
 NMAC_HORIZONTAL_M = 152.4
 NMAC_VERTICAL_M = 30.48
@@ -66,7 +81,13 @@ def _velocity(speed: float, course_rad: float) -> np.ndarray:
     return np.array([speed * math.sin(course_rad), speed * math.cos(course_rad), 0.0])
 
 
-def encounter(seed: int, i: int, mode: str, sensors: Adsb = Adsb()) -> tuple[str, Scenario]:
+def _miss(rng: np.random.Generator, u: np.ndarray) -> np.ndarray:
+    """A miss vector at closest approach: horizontal across the relative velocity ``u``, side uniform, and vertical."""
+    across = np.array([-u[1], u[0], 0.0]) / math.hypot(u[0], u[1])
+    return rng.choice((-1.0, 1.0)) * rng.uniform(0.0, MISS_H_M) * across + [0.0, 0.0, rng.uniform(-MISS_V_M, MISS_V_M)]
+
+
+def encounter(seed: int, i: int, mode: str, sensors: Adsb = Adsb(), third: bool = False) -> tuple[str, Scenario]:
     """Encounter ``i`` of the campaign ``seed``: its class and scenario, both UAVs flown as ``mode`` says."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -80,14 +101,16 @@ def encounter(seed: int, i: int, mode: str, sensors: Adsb = Adsb()) -> tuple[str
     else:
         relative, speed_b = math.radians(rng.uniform(-10.0, 10.0)), speed_a + rng.uniform(10.0, 20.0)
     v_a, v_b = _velocity(speed_a, math.pi / 2), _velocity(speed_b, math.pi / 2 + relative)
-    u = v_b - v_a
-    across = np.array([-u[1], u[0], 0.0]) / math.hypot(u[0], u[1])
-    miss = rng.choice((-1.0, 1.0)) * rng.uniform(0.0, MISS_H_M) * across + [0.0, 0.0, rng.uniform(-MISS_V_M, MISS_V_M)]
     p_a = np.array([0.0, 0.0, ALTITUDE_M])
-    p_b = p_a + T_CPA_S * v_a + miss - T_CPA_S * v_b
+    p_b = p_a + T_CPA_S * v_a + _miss(rng, v_b - v_a) - T_CPA_S * v_b
     vehicles = [VehicleSpec(id=name, equipped=True, cooperative=mode != "noncoop", coordinates=mode == "explicit",
                             position=p.tolist(), velocity=v.tolist())
                 for name, p, v in (("a", p_a, v_a), ("b", p_b, v_b))]
+    if third:
+        course_c = math.pi / 2 + rng.choice((-1.0, 1.0)) * math.radians(rng.uniform(45.0, 180.0))
+        v_c, t_c = _velocity(rng.uniform(30.0, 50.0), course_c), T_CPA_S + rng.uniform(-THIRD_SPREAD_S, THIRD_SPREAD_S)
+        p_c = p_a + t_c * v_a + _miss(rng, v_c - v_a) - t_c * v_c
+        vehicles.append(VehicleSpec(id="c", equipped=False, position=p_c.tolist(), velocity=v_c.tolist()))
     return kind, Scenario(name=f"two-equipped-{seed}-{i}", duration_s=T_CPA_S + AFTER_CPA_S, dt_s=DT_S,
                           seed=(seed * 1_000_003 + i) % 2**63, separation=Separation(minimum_m=SEPARATION_M,
                                                                                      lookahead_s=LOOKAHEAD_S),
@@ -95,11 +118,16 @@ def encounter(seed: int, i: int, mode: str, sensors: Adsb = Adsb()) -> tuple[str
 
 
 def _unequipped_min_m(scenario: Scenario) -> tuple[float, bool]:
-    """The straight-line pair's minimum distance over the run's ticks and whether it is an NMAC."""
-    a, b = scenario.vehicles
+    """The straight-line aircraft's minimum distance over the run's ticks and whether any pair is an NMAC."""
     t = np.arange(round(scenario.duration_s / scenario.dt_s) + 1)[:, None] * scenario.dt_s
-    rel = np.asarray(b.position) - a.position + t * (np.asarray(b.velocity) - a.velocity)
-    return float(np.linalg.norm(rel, axis=1).min()), bool(_nmac(rel))
+    paths = [np.asarray(v.position) + t * np.asarray(v.velocity) for v in scenario.vehicles]
+    return _closest(paths)
+
+
+def _closest(paths: list[np.ndarray]) -> tuple[float, bool]:
+    """Over every pair of the aircraft's positions (ticks × 3 each): the minimum distance and whether any is an NMAC."""
+    rels = [paths[k] - paths[j] for j in range(len(paths)) for k in range(j + 1, len(paths))]
+    return min(float(np.linalg.norm(rel, axis=1).min()) for rel in rels), any(_nmac(rel) for rel in rels)
 
 
 def _nmac(rel: np.ndarray) -> bool:
@@ -118,10 +146,11 @@ def _first_side(truths: list[dict], commands: list, own: int) -> int:
 
 
 def fly_one(scenario: Scenario) -> dict:
-    """Minimum separation, NMAC, each UAV's integrated deviation and first side (in vehicle order) of a pair.
+    """Minimum separation, NMAC, each UAV's integrated deviation and first side (in vehicle order) of the encounter.
 
     The two first sides are equal (both right or both left of their lines of sight) when the strategies are
-    mutually exclusive; different, both turned to the same side of the sky.
+    mutually exclusive; different, both turned to the same side of the sky. With a third aircraft a first turn
+    may be against it, so the sides are not kept.
     """
     from uav_aca.services.simulate import fly
 
@@ -129,31 +158,32 @@ def fly_one(scenario: Scenario) -> dict:
     flight = fly(scenario, on_coordination=told.append)
     ids = [v.id for v in scenario.vehicles]
     truths = [{t.header.stamp_ns: t for t in flight.truths if t.vehicle == v} for v in ids]
-    commands = [[c for c in flight.commands if c.vehicle == v] for v in ids]
-    rel = np.array([t.position for t in truths[1].values()]) - np.array([t.position for t in truths[0].values()])
-    return {"min_m": float(np.linalg.norm(rel, axis=1).min()), "nmac": _nmac(rel),
+    equipped = [k for k, v in enumerate(scenario.vehicles) if v.equipped]
+    commands = [[c for c in flight.commands if c.vehicle == ids[k]] for k in equipped]
+    min_m, nmac = _closest([np.array([t.position for t in mine.values()]) for mine in truths])
+    return {"min_m": min_m, "nmac": nmac,
             "deviation_m": [sum(c.deviation_mps for c in mine) * scenario.dt_s for mine in commands],
-            "first_side": [_first_side(truths, commands[k], k) for k in range(len(ids))],
+            "first_side": [_first_side(truths, commands[k], k) for k in range(2)] if len(ids) == 2 else None,
             "bases": dict(Counter(c.basis for c in told if c.vehicle == ids[1]))}
 
 
-def fly_encounter(seed: int, i: int, sensors: Adsb = Adsb()) -> dict:
-    """Encounter ``i`` flown unequipped (closed form), non-cooperative and cooperative."""
-    kind, scenario = encounter(seed, i, "noncoop", sensors)
+def fly_encounter(seed: int, i: int, sensors: Adsb = Adsb(), third: bool = False) -> dict:
+    """Encounter ``i`` flown unequipped (closed form), non-cooperative, cooperative and explicit."""
+    kind, scenario = encounter(seed, i, "noncoop", sensors, third)
     min_m, nmac = _unequipped_min_m(scenario)
-    row = {"id": i, "class": kind, "unequipped": {"min_m": min_m, "nmac": nmac}}
+    row = {"id": i, "class": kind, "third": third, "unequipped": {"min_m": min_m, "nmac": nmac}}
     for mode in MODES:
-        row[mode] = fly_one(encounter(seed, i, mode, sensors)[1])
+        row[mode] = fly_one(encounter(seed, i, mode, sensors, third)[1])
     return row
 
 
-def run(n: int, seed: int, workers: int = 1, sensors: Adsb = Adsb()):
+def run(n: int, seed: int, workers: int = 1, sensors: Adsb = Adsb(), third: bool = False):
     """Every encounter's row, in id order as each is flown (the same rows for any number of workers)."""
     if workers <= 1:
-        yield from (fly_encounter(seed, i, sensors) for i in range(n))
+        yield from (fly_encounter(seed, i, sensors, third) for i in range(n))
         return
     with ProcessPoolExecutor(workers) as pool:
-        yield from pool.map(fly_encounter, [seed] * n, range(n), [sensors] * n)
+        yield from pool.map(fly_encounter, [seed] * n, range(n), [sensors] * n, [third] * n)
 
 
 def _rate(count: int, n: int) -> dict:
@@ -165,6 +195,7 @@ def summary(rows: list[dict]) -> dict:
     """Per mode: NMAC, LoS and induced LoS counts with rates and Wilson intervals, and the mean deviation."""
     n = len(rows)
     out = {"n": n, "classes": {k: sum(r["class"] == k for r in rows) for k in CLASSES},
+           "third_aircraft": sum(r.get("third", False) for r in rows),
            "unequipped": {"nmac": _rate(sum(r["unequipped"]["nmac"] for r in rows), n),
                           "los": _rate(sum(r["unequipped"]["min_m"] < SEPARATION_M for r in rows), n)}}
     for mode in _modes(rows):
@@ -199,7 +230,8 @@ def format_report(s: dict) -> str:
     def rate(r):
         return f"{r['count']:>4} ({100 * r['rate']:.1f} % [{100 * r['wilson95'][0]:.1f}, {100 * r['wilson95'][1]:.1f}])"
 
-    lines = [f"two equipped: {s['n']} encounters ({', '.join(f'{k} {v}' for k, v in s['classes'].items())}), "
+    third = f", {s['third_aircraft']} with a third aircraft" if s.get("third_aircraft") else ""
+    lines = [f"two equipped: {s['n']} encounters ({', '.join(f'{k} {v}' for k, v in s['classes'].items())}{third}), "
              f"unequipped: NMAC {rate(s['unequipped']['nmac'])}, LoS {rate(s['unequipped']['los'])}"]
     for mode in (m for m in MODES if m in s):
         m = s[mode]

@@ -466,13 +466,17 @@ def cmd_bench(args) -> int:
 
 
 def _campaign_sensors(args) -> dict:
-    """The campaign's ``[sensors]``: the radar measures range rates unless ``--no-range-rate``."""
+    """The campaign's ``[sensors]``: the radar measures range rates unless ``--no-range-rate``, over its default
+    field of view unless ``--fov-azimuth-deg`` / ``--fov-elevation-deg``."""
     from uav_aca.services.montecarlo.generator import CAMPAIGN_RANGE_RATE_STD_MPS
 
     sensors = {"kind": args.sensors}
     if args.sensors == "radar" and not args.no_range_rate:
         sensors["range_rate_std_mps"] = (CAMPAIGN_RANGE_RATE_STD_MPS if args.range_rate_std_mps is None
                                          else args.range_rate_std_mps)
+    for field in ("fov_azimuth_deg", "fov_elevation_deg"):
+        if getattr(args, field) is not None:
+            sensors[field] = getattr(args, field)
     return sensors
 
 
@@ -482,6 +486,9 @@ def cmd_montecarlo(args) -> int:
 
     from uav_aca.services.montecarlo import campaign
 
+    if args.sensors != "radar" and (args.fov_azimuth_deg, args.fov_elevation_deg) != (None, None):
+        print("aca montecarlo: invalid options: a field of view is the radar's (--sensors radar)", file=sys.stderr)
+        return 2
     try:  # convert, not construct: constructing a Struct checks no constraint
         config = msgspec.convert({
             "n": args.n, "seed": args.seed, "batch_size": args.batch_size,
@@ -574,6 +581,10 @@ def parser() -> argparse.ArgumentParser:
                    help="the radar's Doppler range-rate sigma, m/s (default: 1.0, the campaign's pulse-Doppler "
                         "radar; 'aca montecarlo --no-range-rate' flies the radar without range rates)")
     s.add_argument("--no-range-rate", action="store_true", help="a radar without range rates (before the Doppler)")
+    s.add_argument("--fov-azimuth-deg", type=float, metavar="DEG",
+                   help="the radar's field of view either side of the heading, deg (default: 110; 180 sees behind)")
+    s.add_argument("--fov-elevation-deg", type=float, metavar="DEG",
+                   help="the radar's field of view above and below the horizontal, deg (default: 30; 90 sees all)")
     s.add_argument("--intruders", type=int, default=3, help="up to this many intruders per encounter (default: 3)")
     s.add_argument("--model", default="uncorrelated", choices=["uncorrelated", "classes"],
                    help="encounter model (default: uncorrelated; classes: the generator before issue 14)")

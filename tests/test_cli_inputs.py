@@ -179,7 +179,11 @@ def test_a_zenoh_config_file_zenoh_cannot_read_is_one_line(tmp_path, verb):
 def test_montecarlo_options_out_of_range_are_one_line():
     for argv, needle in ((["--intruders", "100"], "`$.encounters.max_intruders`"), (["--n", "0"], "`$.n`"),
                          (["--manoeuvring", "2"], "`$.encounters.manoeuvring_fraction`"),
-                         (["--batch-size", "0"], "`$.batch_size`"), (["--well-clear", "TCAS"], "`$.well_clear`")):
+                         (["--batch-size", "0"], "`$.batch_size`"), (["--well-clear", "TCAS"], "`$.well_clear`"),
+                         (["--fov-azimuth-deg", "181"], "`$.encounters.sensors.fov_azimuth_deg`"),
+                         (["--fov-elevation-deg", "nan"], "`$.encounters.sensors.fov_elevation_deg`"),
+                         (["--fov-elevation-deg", "0"], "`$.encounters.sensors.fov_elevation_deg`"),
+                         (["--sensors", "perfect", "--fov-azimuth-deg", "180"], "a field of view is the radar's")):
         rc, _, err = run_cli("montecarlo", *argv)
         assert_one_line(rc, err, 2, needle)
 
@@ -464,3 +468,12 @@ def test_fuzz_the_cli_inputs_no_traceback(tmp_path, no_flight, capsys):
     with capsys.disabled():
         print(f"\nCLI fuzz: {sum(counts.values())} cases ({', '.join(f'{n} {k}' for k, n in counts.items())}), "
               f"tracebacks 0")
+
+
+def test_montecarlo_radar_field_of_view_reaches_the_campaign_sensor():
+    from uav_aca.services.cli import _campaign_sensors, parser
+
+    args = parser().parse_args(["montecarlo", "--fov-azimuth-deg", "180", "--fov-elevation-deg", "90"])
+    assert _campaign_sensors(args) == {"kind": "radar", "range_rate_std_mps": 1.0, "fov_azimuth_deg": 180.0,
+                                       "fov_elevation_deg": 90.0}
+    assert "fov_azimuth_deg" not in _campaign_sensors(parser().parse_args(["montecarlo"]))

@@ -4,7 +4,6 @@ import io
 import json
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import msgspec
@@ -18,45 +17,15 @@ from uav_aca.services.runtime.bus import MemoryBus
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "deploy" / "scenarios").glob("*.toml"))
 
-COVERAGE = textwrap.dedent("""
-    import importlib, json, pkgutil, sys
-    from pathlib import Path
-    from numba.core.registry import CPUDispatcher
-    import uav_aca.services.kernels as K
-    from uav_aca.schemas import load_scenario
-    from uav_aca.services.simulate import fly
-    from uav_aca.services.warmup import warm
-
-    def signatures():
-        out = set()
-        for m in pkgutil.iter_modules(K.__path__):
-            mod = importlib.import_module("uav_aca.services.kernels." + m.name)
-            for name, f in vars(mod).items():
-                if isinstance(f, CPUDispatcher):
-                    out |= {f"{m.name}.{name}{s}" for s in f.signatures}
-        return out
-
-    text = Path(sys.argv[1]).read_text() + sys.argv[2]
-    scenario = load_scenario(text)
-    warm(scenario)
-    warmed = signatures()
-    fly(scenario)
-    print(json.dumps({"warmed": len(warmed), "missed": sorted(signatures() - warmed)}))
-""")
-
-
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("path,extra", [(p, "") for p in SCENARIOS]
                          + [(ROOT / "deploy" / "scenarios" / "paper.toml", '\n[sensors]\nkind = "radar"\n'),
                             (ROOT / "deploy" / "scenarios" / "crossing.toml", '\n[sensors]\nkind = "adsb"\n')],
                          ids=[p.stem for p in SCENARIOS] + ["paper-radar", "crossing-adsb"])
-def test_warm_up_reaches_every_kernel_a_whole_flight_calls(path, extra):
+def test_warm_up_reaches_every_kernel_a_whole_flight_calls(path, extra, simulated):
     """Flying a scenario whole after the launcher's warm-up (its first second) needs no kernel signature
-    the warm-up did not compile: the services then only load from the cache."""
-    result = subprocess.run([sys.executable, "-c", COVERAGE, str(path), extra], cwd=ROOT, capture_output=True,
-                            text=True, timeout=600)
-    assert result.returncode == 0, result.stderr[-3000:]
-    report = json.loads(result.stdout.strip().splitlines()[-1])
+    the warm-up did not compile: the services then only load from the cache (``conftest.simulated``)."""
+    report, _ = simulated(path, extra)
     assert report["warmed"] > 5 and report["missed"] == [], report
 
 

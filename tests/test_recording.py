@@ -63,14 +63,12 @@ def test_golden_replays_identically_across_processes(capsys, tmp_path):
     check_golden_report(json.loads(result.stdout.strip().splitlines()[-1]), capsys, "across processes")
 
 
-@pytest.mark.timeout(600)
-def test_golden_replay_on_an_emulated_platform_diverges_nowhere(capsys):
-    """Another OpenBLAS kernel and numba's generic CPU target, as on another machine."""
-    env = {**os.environ, "OPENBLAS_CORETYPE": "Prescott", "NUMBA_CPU_NAME": "generic"}
-    result = subprocess.run([sys.executable, "-m", "uav_aca.services.cli", "replay", str(GOLDEN), "--in-process", "--json"],
-                            cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
-    assert result.returncode == 0, result.stdout + result.stderr[-2000:]
-    report = json.loads(result.stdout.strip().splitlines()[-1])
+def test_golden_replay_on_an_emulated_platform_diverges_nowhere(capsys, emulated_replay):
+    """Another OpenBLAS kernel and numba's generic CPU target, as on another machine (run beside the collection:
+    ``conftest.emulated_replay``)."""
+    code, out, err = emulated_replay
+    assert code == 0, out + err[-2000:]
+    report = json.loads(out.strip().splitlines()[-1])
     assert {"blas", "llvm.cpu", "env.OPENBLAS_CORETYPE", "env.NUMBA_CPU_NAME"} <= set(report["platform_differs"])
     with capsys.disabled():
         print(f"\ngolden replay under OPENBLAS_CORETYPE=Prescott NUMBA_CPU_NAME=generic: {report['identical']} "

@@ -8,7 +8,6 @@ import msgspec
 import pytest
 
 from uav_aca.schemas import load_scenario
-from uav_aca.services.cli import main
 from uav_aca.services.alert_timeline import ALERT_FIGURE
 from uav_aca.services.report import FIGURES
 from uav_aca.services.simulate import fly
@@ -21,9 +20,11 @@ def test_scenarios_shipped():
     assert {"paper", "crossing", "overtaking", "climbing", "vertical", "cylinder"} <= names
 
 
+@pytest.mark.timeout(600)
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
-def test_simulate_every_scenario(path, tmp_path):
-    assert main(["simulate", str(path), "--out", str(tmp_path)]) == 0
+def test_simulate_every_scenario(path, simulated):
+    """What ``aca simulate`` writes of every shipped scenario (flown once, ``conftest.simulated``)."""
+    _, tmp_path = simulated(path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     scenario = load_scenario(path)
     assert summary["loss_of_separation"] is False

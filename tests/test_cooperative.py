@@ -210,9 +210,9 @@ def test_separation_and_nmac_are_judged_over_every_pair_of_aircraft():
     a = np.zeros((11, 3)) + [0.0, 0.0, 1000.0]
     b = a + [400.0, 0.0, 0.0]
     c = b + [0.0, 300.0, 20.0] - t * [0.0, 30.0, 0.0]  # passes 20 m above b at t = 10: an NMAC with b only
-    assert campaign._closest([a, b]) == (400.0, False)
-    min_m, nmac = campaign._closest([a, b, c])
-    assert min_m == 20.0 and nmac
+    assert campaign._closest({"a": a, "b": b}) == (400.0, False, {"a-b": 400.0})
+    min_m, nmac, pairs = campaign._closest({"a": a, "b": b, "c": c})
+    assert min_m == 20.0 and nmac and pairs == {"a-b": 400.0, "a-c": math.hypot(400.0, 20.0), "b-c": 20.0}
     _, trio = campaign.encounter(3, 0, "noncoop", third=True)
     straight = campaign._unequipped_min_m(trio)
     assert straight[0] <= campaign._unequipped_min_m(msgspec.structs.replace(trio, vehicles=trio.vehicles[:2]))[0]

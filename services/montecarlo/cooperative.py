@@ -117,17 +117,20 @@ def encounter(seed: int, i: int, mode: str, sensors: Adsb = Adsb(), third: bool 
                           vehicles=vehicles, sensors=sensors)
 
 
-def _unequipped_min_m(scenario: Scenario) -> tuple[float, bool]:
-    """The straight-line aircraft's minimum distance over the run's ticks and whether any pair is an NMAC."""
+def _unequipped_min_m(scenario: Scenario) -> tuple[float, bool, dict]:
+    """The straight-line aircraft's minimum distance over the run's ticks, whether any pair is an NMAC, and the
+    minimum distance of each pair."""
     t = np.arange(round(scenario.duration_s / scenario.dt_s) + 1)[:, None] * scenario.dt_s
-    paths = [np.asarray(v.position) + t * np.asarray(v.velocity) for v in scenario.vehicles]
-    return _closest(paths)
+    return _closest({v.id: np.asarray(v.position) + t * np.asarray(v.velocity) for v in scenario.vehicles})
 
 
-def _closest(paths: list[np.ndarray]) -> tuple[float, bool]:
-    """Over every pair of the aircraft's positions (ticks × 3 each): the minimum distance and whether any is an NMAC."""
-    rels = [paths[k] - paths[j] for j in range(len(paths)) for k in range(j + 1, len(paths))]
-    return min(float(np.linalg.norm(rel, axis=1).min()) for rel in rels), any(_nmac(rel) for rel in rels)
+def _closest(paths: dict[str, np.ndarray]) -> tuple[float, bool, dict]:
+    """Over every pair of the aircraft's positions (ticks × 3 each, by id): the minimum distance, whether any is
+    an NMAC, and each pair's minimum distance (``"a-b"``: m)."""
+    ids = list(paths)
+    rels = {f"{j}-{k}": paths[k] - paths[j] for n, j in enumerate(ids) for k in ids[n + 1:]}
+    pairs = {name: float(np.linalg.norm(rel, axis=1).min()) for name, rel in rels.items()}
+    return min(pairs.values()), any(_nmac(rel) for rel in rels.values()), pairs
 
 
 def _nmac(rel: np.ndarray) -> bool:
@@ -160,8 +163,8 @@ def fly_one(scenario: Scenario) -> dict:
     truths = [{t.header.stamp_ns: t for t in flight.truths if t.vehicle == v} for v in ids]
     equipped = [k for k, v in enumerate(scenario.vehicles) if v.equipped]
     commands = [[c for c in flight.commands if c.vehicle == ids[k]] for k in equipped]
-    min_m, nmac = _closest([np.array([t.position for t in mine.values()]) for mine in truths])
-    return {"min_m": min_m, "nmac": nmac,
+    min_m, nmac, pairs = _closest({v: np.array([t.position for t in mine.values()]) for v, mine in zip(ids, truths)})
+    return {"min_m": min_m, "nmac": nmac, "pair_min_m": pairs,
             "deviation_m": [sum(c.deviation_mps for c in mine) * scenario.dt_s for mine in commands],
             "first_side": [_first_side(truths, commands[k], k) for k in range(2)] if len(ids) == 2 else None,
             "bases": dict(Counter(c.basis for c in told if c.vehicle == ids[1]))}
@@ -170,8 +173,8 @@ def fly_one(scenario: Scenario) -> dict:
 def fly_encounter(seed: int, i: int, sensors: Adsb = Adsb(), third: bool = False) -> dict:
     """Encounter ``i`` flown unequipped (closed form), non-cooperative, cooperative and explicit."""
     kind, scenario = encounter(seed, i, "noncoop", sensors, third)
-    min_m, nmac = _unequipped_min_m(scenario)
-    row = {"id": i, "class": kind, "third": third, "unequipped": {"min_m": min_m, "nmac": nmac}}
+    min_m, nmac, pairs = _unequipped_min_m(scenario)
+    row = {"id": i, "class": kind, "third": third, "unequipped": {"min_m": min_m, "nmac": nmac, "pair_min_m": pairs}}
     for mode in MODES:
         row[mode] = fly_one(encounter(seed, i, mode, sensors, third)[1])
     return row

@@ -149,7 +149,8 @@ def _first_side(truths: list[dict], commands: list, own: int) -> int:
 
 
 def fly_one(scenario: Scenario) -> dict:
-    """Minimum separation, NMAC, each UAV's integrated deviation and first side (in vehicle order) of the encounter.
+    """Minimum separation, NMAC, the pair's integrated deviations and first sides (in vehicle order; 0 for one
+    unequipped) of the encounter.
 
     The two first sides are equal (both right or both left of their lines of sight) when the strategies are
     mutually exclusive; different, both turned to the same side of the sky. With a third aircraft a first turn
@@ -161,8 +162,7 @@ def fly_one(scenario: Scenario) -> dict:
     flight = fly(scenario, on_coordination=told.append)
     ids = [v.id for v in scenario.vehicles]
     truths = [{t.header.stamp_ns: t for t in flight.truths if t.vehicle == v} for v in ids]
-    equipped = [k for k, v in enumerate(scenario.vehicles) if v.equipped]
-    commands = [[c for c in flight.commands if c.vehicle == ids[k]] for k in equipped]
+    commands = [[c for c in flight.commands if c.vehicle == v] for v in ids[:2]]  # the pair's (a third has none)
     min_m, nmac, pairs = _closest({v: np.array([t.position for t in mine.values()]) for v, mine in zip(ids, truths)})
     return {"min_m": min_m, "nmac": nmac, "pair_min_m": pairs,
             "deviation_m": [sum(c.deviation_mps for c in mine) * scenario.dt_s for mine in commands],

@@ -1,7 +1,6 @@
 """Cold start: the launcher's warm-up reaches every kernel, where the cache lives, what a failed run says."""
 
 import io
-import json
 import subprocess
 import sys
 from pathlib import Path

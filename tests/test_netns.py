@@ -187,8 +187,10 @@ def test_cutting_the_ground_link_leaves_the_onboard_loop_alone(tmp_path):
     info = inspect(ground)
     assert len(info["silences"]) == 1, info["silences"]
     silence = info["silences"][0]
-    assert silence["start_ns"] <= cut_wall < restored_wall < silence["end_ns"] <= restored_wall + 5_000_000_000, \
-        (silence, cut_wall, restored_wall)
+    # The recorder stamps a receipt in its callback, after its queue: what crossed the link just before
+    # the cut may be stamped a few milliseconds after it (1.8 ms seen on a loaded CI machine), never a tick.
+    assert silence["start_ns"] < cut_wall + DT_NS, (silence, cut_wall)
+    assert restored_wall < silence["end_ns"] <= restored_wall + 5_000_000_000, (silence, restored_wall)
     assert all(cut_ns - 1_000_000_000 <= g["start_ns"] < g["end_ns"] <= restored_ns + 5_000_000_000
                for g in info["gaps"]), (info["gaps"], cut_ns, restored_ns)
     assert max(receipts(ground, "/uav2/truth/state")) == max(truth)

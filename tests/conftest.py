@@ -115,7 +115,8 @@ def _seed_the_workers_cache(config) -> None:
 
     A numba cache written by two processes at once can index one signature's entry to the other's code
     (both take the first free file number), so workers never share one: each has its own, kept across runs."""
-    seed = config.cache.mkdir("numba") / "seed"
+    cache = getattr(config, "cache", None)  # None under -p no:cacheprovider: then a cold cache per run
+    seed = (cache.mkdir("numba") if cache else Path(tempfile.mkdtemp(prefix="aca-numba-"))) / "seed"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(seed)}
     subprocess.run([sys.executable, "-c", WARM_EVERY_SCENARIO, str(ROOT / "deploy" / "scenarios")], cwd=ROOT,
                    env=env, check=True, timeout=900)

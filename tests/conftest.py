@@ -129,8 +129,15 @@ def pytest_configure(config):
     if WORKER and seed:
         assert "numba" not in sys.modules, "numba was imported before the worker chose its cache"
         own = Path(seed).parent / WORKER
-        shutil.copytree(seed, own, dirs_exist_ok=True)
+        shutil.copytree(seed, own, dirs_exist_ok=True, copy_function=_copy_if_newer)
         os.environ["NUMBA_CACHE_DIR"] = str(own)
+
+
+def _copy_if_newer(src: str, dst: str) -> None:
+    """What the seed compiled since the worker's last copy; the worker's own later entries stay (the seed only
+    writes before the workers start, so a newer index of the seed's comes with its newer data files)."""
+    if not os.path.exists(dst) or os.stat(src).st_mtime_ns > os.stat(dst).st_mtime_ns:
+        shutil.copy2(src, dst)
 
 
 def pytest_sessionstart(session):

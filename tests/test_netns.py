@@ -162,6 +162,7 @@ def test_cutting_the_ground_link_leaves_the_onboard_loop_alone(tmp_path):
         ip("-n", vehicle_ns, "link", "set", RADIO, "down")
         cut_wall = time.time_ns()
         time.sleep(CUT_S)
+        restoring_wall = time.time_ns()  # before the link is up: nothing after the cut can cross before this
         ip("-n", vehicle_ns, "link", "set", RADIO, "up")
         restored_wall, restored_ns = time.time_ns(), clock_ns(watch.log)
         assert up.proc.wait(timeout=60) == 0, up.tail(30)
@@ -190,7 +191,7 @@ def test_cutting_the_ground_link_leaves_the_onboard_loop_alone(tmp_path):
     # The recorder stamps a receipt in its callback, after its queue: what crossed the link just before
     # the cut may be stamped a few milliseconds after it (1.8 ms seen on a loaded CI machine), never a tick.
     assert silence["start_ns"] < cut_wall + DT_NS, (silence, cut_wall)
-    assert restored_wall < silence["end_ns"] <= restored_wall + 5_000_000_000, (silence, restored_wall)
+    assert restoring_wall < silence["end_ns"] <= restored_wall + 5_000_000_000, (silence, restoring_wall)
     assert all(cut_ns - 1_000_000_000 <= g["start_ns"] < g["end_ns"] <= restored_ns + 5_000_000_000
                for g in info["gaps"]), (info["gaps"], cut_ns, restored_ns)
     assert max(receipts(ground, "/uav2/truth/state")) == max(truth)
